@@ -1,0 +1,284 @@
+"""The closed chain: two arms, the object on a free joint, two rigid connections (paper, Sec. II-C, II-D).
+
+Generalised coordinates, in order: ``q = [q_CR1, q_CR2, q_obj, q_pose]`` (platform.md): each arm's
+strain coordinates, the object's strain coordinates, and the six SE(3) exponential coordinates of the
+object's free joint (rotation first), ``g_obj(0) = exp(hat(q_pose))`` in the world.
+
+Connections (both rigid, ``B_p = I_6``): 1. A = CR1 tip, B = object at X = 0; 2. A = CR2 tip with
+offset ``R_y(pi)``, B = object at X = L_o. The closure error is ``e_i = log(g_B^-1 g_A)^vee`` and the
+reaction wrench lambda_i acts in B's connection frame, so the generalised reaction is ``A^T lambda``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .bases import bending_basis
+from .lie import Ad, Ad_inv, dexp, exp_se3, inv_se3, log_se3, rotation_y
+from .platform import PlatformParameters
+from .rod import RodSection, RodStack, quadrature_grid
+
+__all__ = ["ClosedChainModel", "ChainState"]
+
+_F64 = torch.float64
+ARM1, ARM2, OBJ = 0, 1, 2
+MARKER_NAMES = tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, 5))
+
+
+@dataclass
+class ChainState:
+    """Everything the statics needs at one q (batched): poses, Jacobians, closure."""
+
+    q: torch.Tensor           # (..., n)
+    q_loc: torch.Tensor       # (..., 3, m) each rod's own coordinates, zero padded
+    g: torch.Tensor           # (..., 3, S, 4, 4) world poses of the stations
+    g_rel: torch.Tensor       # (..., 3, S, 4, 4) poses relative to each rod's base
+    J_own: torch.Tensor | None   # (..., 3, S, 6, m) body Jacobians w.r.t. each rod's own coordinates
+    T_pose: torch.Tensor | None  # (..., 6, 6) body Jacobian of the object's base w.r.t. q_pose
+    e: torch.Tensor           # (..., n_c) closure error (eq. 13)
+    A: torch.Tensor | None    # (..., n_c, n) constraint Jacobian (eq. 14)
+
+
+class ClosedChainModel:
+    """GVS statics of the two-arm co-manipulative platform. Build it with :func:`ccrlib.make_platform`.
+
+    Attributes: ``params`` (:class:`PlatformParameters`), ``n`` generalised coordinates, ``n_c``
+    constraint equations, ``n_u = 4`` inputs [N], ``K`` (n, n) generalised stiffness, ``slices``
+    (name -> slice of q), ``marker_names``.
+    """
+
+    n_u = 4
+
+    def __init__(self, params: PlatformParameters):
+        p = self.params = params
+        arm = RodSection(p.arm_length, p.arm_diameter, p.arm_youngs_modulus, p.arm_poisson_ratio, p.arm_density)
+        obj = RodSection(p.object_length, p.object_diameter, p.object_youngs_modulus,
+                         p.object_poisson_ratio, p.object_density)
+        self.arm_basis = bending_basis(p.arm_length, p.arm_order, p.torsion)
+        self.object_basis = bending_basis(p.object_length, p.object_order, p.torsion)
+        marker_xbar = tuple(x / p.arm_length for x in p.marker_stations)
+        arm_grid = quadrature_grid(p.n_gauss, marker_xbar)
+        self.stack = RodStack([arm, arm, obj], [self.arm_basis, self.arm_basis, self.object_basis],
+                              [arm_grid, arm_grid, quadrature_grid(p.n_gauss)], p.zanna_order)
+        na, no = self.arm_basis.n, self.object_basis.n
+        self.n = 2 * na + no + 6
+        self.n_c = 12
+        self.slices = {"CR1": slice(0, na), "CR2": slice(na, 2 * na), "obj": slice(2 * na, 2 * na + no),
+                       "pose": slice(2 * na + no, self.n)}
+        m = self.stack.m
+        # Selection matrices: q_loc[r] = q @ sel[r].T ; a rod's own column block into the global q.
+        sel = torch.zeros(3, m, self.n, dtype=_F64)
+        for r, (key, nr) in enumerate((("CR1", na), ("CR2", na), ("obj", no))):
+            sel[r, :nr, self.slices[key]] = torch.eye(nr, dtype=_F64)
+        self._sel = sel
+        self._gather = sel.permute(2, 0, 1).reshape(self.n, 3 * m)      # q @ gather -> (3*m)
+        self._scatter = sel.reshape(3 * m, self.n)                         # (3*m) -> q-space
+        pose = torch.zeros(6, self.n, dtype=_F64)
+        pose[:, self.slices["pose"]] = torch.eye(6, dtype=_F64)
+        self._sel_pose = pose
+        # Bases: local x = world +z for both; each arm's local y points at the other arm.
+        b1 = torch.tensor([[0, 1, 0, 0], [0, 0, 1, 0], [1, 0, 0, 0], [0, 0, 0, 1]], dtype=_F64)
+        b2 = torch.tensor([[0, -1, 0, p.base_separation], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]],
+                          dtype=_F64)
+        self.arm_bases = torch.stack([b1, b2])                                # (2, 4, 4)
+        self.connection_offset = rotation_y(math.pi)                          # CR2 tip -> object tip
+        self._ad_inv_offset = Ad_inv(self.connection_offset)
+        self.gravity_vector = torch.tensor([0.0, 0.0, -p.gravity], dtype=_F64)
+        phi = torch.arange(4, dtype=_F64) * (math.pi / 2)
+        offsets = p.tendon_offset * torch.stack([torch.zeros(4, dtype=_F64), torch.cos(phi), torch.sin(phi)], -1)
+        self.tendon_offsets = offsets.expand(2, 4, 3).clone()                 # (arm, tendon 0/90/180/270, 3)
+        self.K = self._scatter.T @ torch.block_diag(*self.stack.stiffness()) @ self._scatter
+        self.marker_names = MARKER_NAMES
+        self._marker_idx = [self.stack.station(ARM1, x) for x in marker_xbar]
+        self._tip = [self.stack.tip(r) for r in range(3)]
+
+    def __repr__(self) -> str:
+        p = self.params
+        return (f"ClosedChainModel(n={self.n}, n_c={self.n_c}, arm_order={p.arm_order}, "
+                f"object_order={p.object_order}, torsion={p.torsion}, n_gauss={p.n_gauss})")
+
+    # -- input checks ---------------------------------------------------------------------------
+    def _as_q(self, q) -> torch.Tensor:
+        q = torch.as_tensor(q, dtype=_F64)
+        if q.ndim == 0 or q.shape[-1] != self.n:
+            raise ValueError(f"q must have shape (..., {self.n}), got {tuple(q.shape)}")
+        if not torch.isfinite(q).all():
+            raise ValueError("q contains NaN or infinite values")
+        return q
+
+    def _as_u(self, u) -> torch.Tensor:
+        u = torch.as_tensor(u, dtype=_F64)
+        if u.ndim == 0 or u.shape[-1] != self.n_u:
+            raise ValueError(f"u must have shape (..., {self.n_u}), got {tuple(u.shape)}")
+        if not torch.isfinite(u).all():
+            raise ValueError("u contains NaN or infinite values")
+        return u
+
+    # -- kinematics -----------------------------------------------------------------------------
+    def local_coordinates(self, q: torch.Tensor) -> torch.Tensor:
+        """Each rod's own coordinates, zero padded. (..., n) -> (..., 3, m)."""
+        return (q @ self._gather).reshape(*q.shape[:-1], 3, self.stack.m)
+
+    def state(self, q, jacobian: bool = True) -> ChainState:
+        """Poses, Jacobians and the closure of the chain at q (batched). See :class:`ChainState`."""
+        return self._state(self._as_q(q), jacobian)
+
+    def _state(self, q: torch.Tensor, jacobian: bool = True) -> ChainState:
+        q_loc = self.local_coordinates(q)
+        g_rel, J_own = self.stack.kinematics(q_loc, jacobian)
+        q_pose = q[..., self.slices["pose"]]
+        g_obj0 = exp_se3(q_pose)
+        g = torch.cat([self.arm_bases[:, None] @ g_rel[..., :2, :, :, :],
+                       (g_obj0[..., None, :, :] @ g_rel[..., 2, :, :, :])[..., None, :, :, :]], dim=-4)
+        T_pose = dexp(-q_pose) if jacobian else None
+        # Connection 1: A = CR1 tip, B = object base. Connection 2: A = CR2 tip R_y(pi), B = object tip.
+        gA = torch.stack([g[..., ARM1, self._tip[ARM1], :, :],
+                          g[..., ARM2, self._tip[ARM2], :, :] @ self.connection_offset], dim=-3)
+        gB = torch.stack([g[..., OBJ, 0, :, :], g[..., OBJ, self._tip[OBJ], :, :]], dim=-3)
+        gBA = inv_se3(gB) @ gA
+        e = log_se3(gBA).reshape(*q.shape[:-1], 12)
+        A = None
+        if jacobian:
+            JA = torch.stack([self.jacobian_at(J_own, None, g_rel, ARM1, self._tip[ARM1]),
+                              self._ad_inv_offset @ self.jacobian_at(J_own, None, g_rel, ARM2, self._tip[ARM2])], -3)
+            JB = torch.stack([self.jacobian_at(J_own, T_pose, g_rel, OBJ, 0),
+                              self.jacobian_at(J_own, T_pose, g_rel, OBJ, self._tip[OBJ])], -3)
+            A = (Ad(gBA) @ JA - JB).reshape(*q.shape[:-1], 12, self.n)
+        return ChainState(q, q_loc, g, g_rel, J_own, T_pose, e, A)
+
+    def jacobian_at(self, J_own, T_pose, g_rel, rod: int, station: int) -> torch.Tensor:
+        """Body Jacobian of one station w.r.t. all of q (eq. 5). Returns (..., 6, n)."""
+        J = J_own[..., rod, station, :, :] @ self._sel[rod]
+        if rod == OBJ:
+            J = J + Ad_inv(g_rel[..., OBJ, station, :, :]) @ T_pose @ self._sel_pose
+        return J
+
+    def poses(self, q) -> torch.Tensor:
+        """World poses of every station of every rod. (..., n) -> (..., 3, S, 4, 4)."""
+        return self.state(q, jacobian=False).g
+
+    def markers(self, q) -> torch.Tensor:
+        """World positions of the eight markers CR1_M1..M4, CR2_M1..M4 [m]. (..., n) -> (..., 8, 3)."""
+        q = self._as_q(q)
+        g_rel, _ = self.stack.kinematics(self.local_coordinates(q), jacobian=False)
+        p = (self.arm_bases[:, None] @ g_rel[..., :2, self._marker_idx, :, :])[..., :3, 3]
+        return p.reshape(*q.shape[:-1], 8, 3)
+
+    def closure_error(self, q) -> torch.Tensor:
+        """e(q) = [log(g_B1^-1 g_A1); log(g_B2^-1 g_A2)] (eqs. 11-13). (..., n) -> (..., 12)."""
+        return self.state(q, jacobian=False).e
+
+    def constraint_jacobian(self, q) -> torch.Tensor:
+        """A(q) = Ad_{g_BA} J_A - J_B per connection (eq. 14). (..., n) -> (..., 12, n)."""
+        return self.state(q).A
+
+    # -- statics --------------------------------------------------------------------------------
+    def gravity_force(self, st: ChainState) -> torch.Tensor:
+        """Generalised gravity F_g(q) = int J^T M Ad_g^-1 G dX (eq. 9). Returns (..., n)."""
+        f_loc = self.stack.gravity_local(st.g[..., :3, :3], st.J_own, self.gravity_vector)
+        F = f_loc.reshape(*f_loc.shape[:-2], -1) @ self._scatter
+        # The free joint carries the object's whole weight: the wrench about the object's base,
+        # in its base frame, mapped by the free joint's Jacobian T(-q_pose).
+        w = self.stack.weights[OBJ] * self.stack.rho_area[OBJ]               # (S,) [kg]
+        g0 = st.g[..., OBJ, 0, :, :]
+        f_base = g0[..., :3, :3].transpose(-1, -2) @ self.gravity_vector       # (..., 3) per unit mass
+        c = (w[:, None] * st.g_rel[..., OBJ, :, :3, 3]).sum(-2)               # first mass moment
+        wrench = torch.cat([torch.linalg.cross(c, f_base, dim=-1), w.sum() * f_base], dim=-1)
+        return F + ((st.T_pose.transpose(-1, -2) @ wrench[..., None])[..., 0]) @ self._sel_pose
+
+    def tendon_geometry(self, q):
+        """Lengths of the eight tendons and their generalised forces per unit tension.
+
+        Returns lengths (..., 2, 4) [m] and forces (..., 2, 4, n), tendons ordered per arm at
+        0, 90, 180, 270 deg (platform.md).
+        """
+        q = self._as_q(q)
+        lengths, b = self.stack.tendon_geometry(self.local_coordinates(q), self.tendon_offsets, slice(0, 2))
+        b = torch.stack([b[..., 0, :, :] @ self._sel[ARM1], b[..., 1, :, :] @ self._sel[ARM2]], dim=-3)
+        return lengths, b
+
+    def tendon_lengths(self, q) -> torch.Tensor:
+        """Lengths of the eight tendons along their routing [m]. (..., n) -> (..., 2, 4)."""
+        return self.tendon_geometry(q)[0]
+
+    def actuation_matrix(self, q, u) -> torch.Tensor:
+        """B_q(q) for the antagonistic-pair inputs (eq. 8), so that tau = B_q u. Returns (..., n, 4).
+
+        Input k pulls tendon 0 (or 90) deg with tension u_k when u_k >= 0 and the opposite tendon with
+        |u_k| when u_k < 0; column k is that tendon's force per unit tension, times the sign of u_k.
+        """
+        u = self._as_u(u)
+        _, b = self.tendon_geometry(q)
+        pos = b[..., :, :2, :].reshape(*b.shape[:-3], 4, self.n)          # u1: CR1 0deg, u2: CR1 90deg, ...
+        neg = -b[..., :, 2:, :].reshape(*b.shape[:-3], 4, self.n)
+        return torch.where((u >= 0)[..., None], pos, neg).transpose(-1, -2)
+
+    def actuation_force(self, q, u) -> torch.Tensor:
+        """tau_a = B_q(q) u [N m or N]. (..., n), (..., 4) -> (..., n)."""
+        return self._actuation_force(self._as_q(q), self._as_u(u))
+
+    def _actuation_force(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        # Tension on the 0/90 deg tendon of each pair is relu(u), on the 180/270 deg one relu(-u).
+        _, b = self.stack.tendon_geometry(self.local_coordinates(q), self.tendon_offsets, slice(0, 2))
+        tension = torch.stack([torch.relu(u), torch.relu(-u)], dim=-2).reshape(*u.shape[:-1], 2, 2, 2)
+        # tension[..., side, arm, pair] -> per arm, per tendon (0, 90, 180, 270)
+        t = tension.permute(*range(tension.ndim - 3), -2, -3, -1).reshape(*u.shape[:-1], 2, 4)
+        f_loc = (t[..., None] * b).sum(-2)                                      # (..., 2, m)
+        return f_loc[..., 0, :] @ self._sel[ARM1] + f_loc[..., 1, :] @ self._sel[ARM2]
+
+    def elastic_energy(self, q) -> torch.Tensor:
+        """Elastic energy of the three rods [J]. (..., n) -> (...)."""
+        return self.stack.elastic_energy(self.local_coordinates(self._as_q(q))).sum(-1)
+
+    def gravitational_potential(self, q) -> torch.Tensor:
+        """V_g = -int rho A g . p dX over the three rods [J] (quadrature of eq. 9). (..., n) -> (...)."""
+        p = self.poses(q)[..., :3, 3]
+        w = self.stack.weights * self.stack.rho_area[:, None]
+        return -(w * (p @ self.gravity_vector)).sum((-1, -2))
+
+    def generalized_force(self, q, u, st: ChainState | None = None) -> torch.Tensor:
+        """f = B_q u + F_g - K q, the unconstrained static imbalance (eq. 10). Returns (..., n)."""
+        st = self.state(q) if st is None else st
+        return self._generalized_force(st, self._as_u(u))
+
+    def _generalized_force(self, st: ChainState, u: torch.Tensor) -> torch.Tensor:
+        return self._actuation_force(st.q, u) + self.gravity_force(st) - st.q @ self.K
+
+    def projector(self, q) -> torch.Tensor:
+        """P(q) = I - A^T (A A^T)^-1 A, the orthogonal projector onto null(A) (eq. 16). (..., n, n)."""
+        A = self.constraint_jacobian(q)
+        eye = torch.eye(self.n, dtype=_F64)
+        return eye - A.transpose(-1, -2) @ torch.linalg.solve(A @ A.transpose(-1, -2), A)
+
+    def _project(self, A: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        y = torch.linalg.solve(A @ A.transpose(-1, -2), (A @ f[..., None]))
+        return f - (A.transpose(-1, -2) @ y)[..., 0]
+
+    def projected_equilibrium(self, q, u) -> torch.Tensor:
+        """E_phys = P(q) [B_q u + F_g - K q] (eq. 17). (..., n), (..., 4) -> (..., n)."""
+        st = self.state(q)
+        return self._project(st.A, self._generalized_force(st, self._as_u(u)))
+
+    def residual(self, q, u) -> torch.Tensor:
+        """The complete static residual E = [E_phys; e] (eq. 18). (..., n), (..., 4) -> (..., n + n_c)."""
+        return self._residual(self._as_q(q), self._as_u(u))
+
+    def _residual(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        st = self._state(q)
+        E_phys = self._project(st.A, self._generalized_force(st, u))
+        return torch.cat([E_phys, st.e.expand(*E_phys.shape[:-1], self.n_c)], dim=-1)
+
+    def kkt_residual(self, q, lam, u) -> torch.Tensor:
+        """[K q - B_q u - F_g - A^T lambda; e(q)] (eq. 15 and closure). Returns (..., n + n_c)."""
+        lam = torch.as_tensor(lam, dtype=_F64)
+        if lam.ndim == 0 or lam.shape[-1] != self.n_c:
+            raise ValueError(f"lam must have shape (..., {self.n_c}), got {tuple(lam.shape)}")
+        return self._kkt_residual(self._as_q(q), lam, self._as_u(u))
+
+    def _kkt_residual(self, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        st = self._state(q)
+        r = -self._generalized_force(st, u) - (st.A.transpose(-1, -2) @ lam[..., None])[..., 0]
+        return torch.cat([r, st.e.expand(*r.shape[:-1], self.n_c)], dim=-1)

@@ -1,0 +1,258 @@
+"""SE(3) and se(3) maths, batched over leading dimensions, float64, autograd-safe.
+
+Layouts (the paper's, Sec. II-A):
+
+- a twist, strain or wrench is a 6-vector ``xi = (w; v)``: angular part first, linear part second;
+- a pose is a 4x4 homogeneous matrix ``g = [[R, p], [0, 1]]``;
+- ``hat(xi) = [[skew(w), v], [0, 0]]``;
+- ``ad(xi) = [[skew(w), 0], [skew(v), skew(w)]]``, ``coad(xi) = -ad(xi)^T``;
+- ``Ad(g) = [[R, 0], [skew(p) R, R]]``, ``coAd(g) = Ad(g^-1)^T = [[R, skew(p) R], [0, R]]``.
+
+Every function accepts tensors with any number of leading (batch) dimensions. The closed forms of
+exp, log and the tangent operator divide by powers of the rotation angle; below a threshold they are
+replaced by their Taylor series in ``t = theta^2`` with enough terms to keep full double precision,
+and the unused branch is evaluated at a safe angle so that autograd never sees 0/0.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = [
+    "skew", "unskew", "hat", "vee", "ad", "coad", "Ad", "Ad_inv", "coAd", "inv_se3",
+    "exp_se3", "log_se3", "dexp", "rotation_y",
+]
+
+_F64 = torch.float64
+
+# theta^2 below which the series are used. The series below converge to < 1e-17 there, and the
+# closed forms lose at most about eps / theta relative precision above it.
+_SERIES_T = 0.25
+_LOG_SERIES_T = 0.01
+
+# Taylor coefficients in t = theta^2 (derived with sympy; see tests/test_lie.py for checks).
+_EXP_A = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800, 1 / 6227020800,
+          -1 / 1307674368000, 1 / 355687428096000)                      # sin(th)/th
+_EXP_B = (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800, -1 / 479001600, 1 / 87178291200,
+          -1 / 20922789888000, 1 / 6402373705728000)                    # (1-cos th)/th^2
+_EXP_C = (1 / 6, -1 / 120, 1 / 5040, -1 / 362880, 1 / 39916800, -1 / 6227020800,
+          1 / 1307674368000, -1 / 355687428096000, 1 / 121645100408832000)  # (th-sin th)/th^3
+_T_F1 = (1 / 2, 0.0, -1 / 720, 1 / 20160, -1 / 1209600, 1 / 119750400, -1 / 17435658240,
+         1 / 3487131648000, -1 / 914624815104000)
+_T_F2 = (1 / 6, 0.0, -1 / 5040, 1 / 181440, -1 / 13305600, 1 / 1556755200, -1 / 261534873600,
+         1 / 59281238016000, -1 / 17377871486976000)
+_T_F3 = (1 / 24, -1 / 360, 1 / 13440, -1 / 907200, 1 / 95800320, -1 / 14529715200,
+         1 / 2988969984000, -1 / 800296713216000, 1 / 270322445352960000)
+_T_F4 = (1 / 120, -1 / 2520, 1 / 120960, -1 / 9979200, 1 / 1245404160, -1 / 217945728000,
+         1 / 50812489728000, -1 / 15205637551104000, 1 / 5676771352412160000)
+_ASIN_OVER_X = (1.0, 1 / 6, 3 / 40, 5 / 112, 35 / 1152, 63 / 2816, 231 / 13312, 143 / 10240,
+                6435 / 557056)                                           # asin(x)/x in x^2
+_LOG_D = (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160, 691 / 1307674368000)
+
+
+def _series(t: torch.Tensor, coeffs: tuple[float, ...]) -> torch.Tensor:
+    """Horner evaluation of sum_i coeffs[i] t^i."""
+    out = torch.full_like(t, coeffs[-1])
+    for c in coeffs[-2::-1]:
+        out = out * t + c
+    return out
+
+
+def _constant_map(rows: int, cols: int, entries) -> torch.Tensor:
+    """A (in, rows*cols) matrix M such that (x @ M).reshape(rows, cols) is linear in x."""
+    size_in = 1 + max(k for _, _, k, _ in entries)
+    m = torch.zeros(size_in, rows * cols, dtype=_F64)
+    for i, j, k, s in entries:
+        m[k, i * cols + j] += s
+    return m
+
+
+def _skew_entries(row0: int, col0: int, k0: int):
+    # skew(w) = [[0, -w2, w1], [w2, 0, -w0], [-w1, w0, 0]]
+    return [(row0 + 0, col0 + 1, k0 + 2, -1.0), (row0 + 0, col0 + 2, k0 + 1, 1.0),
+            (row0 + 1, col0 + 0, k0 + 2, 1.0), (row0 + 1, col0 + 2, k0 + 0, -1.0),
+            (row0 + 2, col0 + 0, k0 + 1, -1.0), (row0 + 2, col0 + 1, k0 + 0, 1.0)]
+
+
+_SKEW_MAP = _constant_map(3, 3, _skew_entries(0, 0, 0))
+_HAT_MAP = _constant_map(4, 4, _skew_entries(0, 0, 0) + [(i, 3, 3 + i, 1.0) for i in range(3)])
+_AD_MAP = _constant_map(6, 6, _skew_entries(0, 0, 0) + _skew_entries(3, 3, 0) + _skew_entries(3, 0, 3))
+
+
+def _check_last(x: torch.Tensor, size: int, name: str) -> None:
+    if x.shape[-1:] != (size,):
+        raise ValueError(f"{name} must have shape (..., {size}), got {tuple(x.shape)}")
+
+
+def _check_pose(g: torch.Tensor, name: str = "g") -> None:
+    if g.shape[-2:] != (4, 4):
+        raise ValueError(f"{name} must have shape (..., 4, 4), got {tuple(g.shape)}")
+
+
+def skew(w: torch.Tensor) -> torch.Tensor:
+    """Skew-symmetric matrix of a 3-vector, ``skew(w) @ x = w x x``. (..., 3) -> (..., 3, 3)."""
+    _check_last(w, 3, "w")
+    return (w @ _SKEW_MAP.to(w)).reshape(*w.shape[:-1], 3, 3)
+
+
+def unskew(W: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`skew` (reads the antisymmetric part). (..., 3, 3) -> (..., 3)."""
+    return 0.5 * torch.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0],
+                              W[..., 1, 0] - W[..., 0, 1]], dim=-1)
+
+
+def hat(xi: torch.Tensor) -> torch.Tensor:
+    """se(3) matrix of a twist ``(w; v)``. (..., 6) -> (..., 4, 4)."""
+    _check_last(xi, 6, "xi")
+    return (xi @ _HAT_MAP.to(xi)).reshape(*xi.shape[:-1], 4, 4)
+
+
+def vee(X: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`hat`. (..., 4, 4) -> (..., 6), ``(w; v)``."""
+    return torch.cat([unskew(X[..., :3, :3]), X[..., :3, 3]], dim=-1)
+
+
+def ad(xi: torch.Tensor) -> torch.Tensor:
+    """Lie-algebra adjoint ``ad_xi = [[w^, 0], [v^, w^]]``, so ``ad_x y = [x, y]``. (..., 6) -> (..., 6, 6)."""
+    _check_last(xi, 6, "xi")
+    return (xi @ _AD_MAP.to(xi)).reshape(*xi.shape[:-1], 6, 6)
+
+
+def coad(xi: torch.Tensor) -> torch.Tensor:
+    """Co-adjoint ``coad_xi = -ad_xi^T = [[w^, v^], [0, w^]]``. (..., 6) -> (..., 6, 6)."""
+    return -ad(xi).transpose(-1, -2)
+
+
+def _blocks(top_left, top_right, bottom_left, bottom_right) -> torch.Tensor:
+    top = torch.cat([top_left, top_right], dim=-1)
+    bottom = torch.cat([bottom_left, bottom_right], dim=-1)
+    return torch.cat([top, bottom], dim=-2)
+
+
+def Ad(g: torch.Tensor) -> torch.Tensor:
+    """Group adjoint ``Ad_g = [[R, 0], [p^ R, R]]``, maps twists from g's frame. (..., 4, 4) -> (..., 6, 6)."""
+    _check_pose(g)
+    R, p = g[..., :3, :3], g[..., :3, 3]
+    return _blocks(R, torch.zeros_like(R), skew(p) @ R, R)
+
+
+def Ad_inv(g: torch.Tensor) -> torch.Tensor:
+    """``Ad_{g^-1} = [[R^T, 0], [-R^T p^, R^T]]`` without forming g^-1. (..., 4, 4) -> (..., 6, 6)."""
+    _check_pose(g)
+    Rt, p = g[..., :3, :3].transpose(-1, -2), g[..., :3, 3]
+    return _blocks(Rt, torch.zeros_like(Rt), -Rt @ skew(p), Rt)
+
+
+def coAd(g: torch.Tensor) -> torch.Tensor:
+    """Co-adjoint ``coAd_g = Ad_{g^-1}^T = [[R, p^ R], [0, R]]``, maps wrenches. (..., 4, 4) -> (..., 6, 6)."""
+    _check_pose(g)
+    R, p = g[..., :3, :3], g[..., :3, 3]
+    return _blocks(R, skew(p) @ R, torch.zeros_like(R), R)
+
+
+def inv_se3(g: torch.Tensor) -> torch.Tensor:
+    """Inverse pose ``[[R^T, -R^T p], [0, 1]]``. (..., 4, 4) -> (..., 4, 4)."""
+    _check_pose(g)
+    Rt = g[..., :3, :3].transpose(-1, -2)
+    p = -(Rt @ g[..., :3, 3:4])
+    return torch.cat([torch.cat([Rt, p], dim=-1), g[..., 3:4, :]], dim=-2)
+
+
+def _angle_split(w: torch.Tensor, threshold: float):
+    """theta^2, a mask of the small-angle branch and a safe theta for the closed-form branch."""
+    t = (w * w).sum(-1)
+    small = t < threshold
+    th = torch.sqrt(torch.where(small, torch.ones_like(t), t))
+    return t, small, th
+
+
+def exp_se3(xi: torch.Tensor) -> torch.Tensor:
+    """Exponential map se(3) -> SE(3) of a twist ``(w; v)``. (..., 6) -> (..., 4, 4).
+
+    ``R = I + a W + b W^2`` and ``p = (I + b W + c W^2) v`` with ``W = skew(w)``, theta = |w|,
+    a = sin(th)/th, b = (1 - cos th)/th^2, c = (th - sin th)/th^3.
+    """
+    _check_last(xi, 6, "xi")
+    w, v = xi[..., :3], xi[..., 3:]
+    t, small, th = _angle_split(w, _SERIES_T)
+    s, co = torch.sin(th), torch.cos(th)
+    a = torch.where(small, _series(t, _EXP_A), s / th)
+    b = torch.where(small, _series(t, _EXP_B), (1 - co) / t.clamp_min(_SERIES_T))
+    c = torch.where(small, _series(t, _EXP_C), (th - s) / (th * t.clamp_min(_SERIES_T)))
+    W = skew(w)
+    W2 = W @ W
+    eye = torch.eye(3, dtype=xi.dtype, device=xi.device)
+    R = eye + a[..., None, None] * W + b[..., None, None] * W2
+    V = eye + b[..., None, None] * W + c[..., None, None] * W2
+    p = (V @ v[..., None])
+    bottom = xi.new_tensor([[0.0, 0.0, 0.0, 1.0]]).expand(*xi.shape[:-1], 1, 4)
+    return torch.cat([torch.cat([R, p], dim=-1), bottom], dim=-2)
+
+
+def log_se3(g: torch.Tensor) -> torch.Tensor:
+    """Logarithm SE(3) -> se(3), the inverse of :func:`exp_se3` for rotation angles in [0, pi].
+
+    (..., 4, 4) -> (..., 6) as ``(w; v)``. The angle comes from atan2 of the antisymmetric and trace
+    parts; near theta = pi the axis is read from the symmetric part of R instead.
+    """
+    _check_pose(g)
+    R, p = g[..., :3, :3], g[..., :3, 3]
+    sin_axis = unskew(R)                                  # sin(th) * axis
+    cos_th = 0.5 * (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0)
+    s2 = (sin_axis * sin_axis).sum(-1)
+    small = s2 < _LOG_SERIES_T
+    near_pi = small & (cos_th < 0)
+    near_zero = small & (cos_th >= 0)
+    # Regular branch: w = th / sin(th) * sin_axis, evaluated with a safe sine.
+    sin_th = torch.sqrt(torch.where(small, torch.ones_like(s2), s2))
+    th = torch.atan2(sin_th, cos_th)
+    w_regular = (th / sin_th)[..., None] * sin_axis
+    # Near zero (th < pi/2): th / sin(th) = asin(x) / x with x^2 = s2, a series in s2 (no sqrt).
+    w_zero = _series(torch.where(near_zero, s2, torch.zeros_like(s2)), _ASIN_OVER_X)[..., None] * sin_axis
+    # Near pi: R + R^T = 2 cos(th) I + 2 (1 - cos th) n n^T; take the largest diagonal column.
+    Rs = torch.where(near_pi[..., None, None], R, torch.diag(R.new_tensor([1.0, -1.0, -1.0])))
+    cs = torch.where(near_pi, cos_th, -torch.ones_like(cos_th))
+    nnT = (0.5 * (Rs + Rs.transpose(-1, -2)) - cs[..., None, None] * torch.eye(3, dtype=R.dtype)) / (1 - cs)[..., None, None]
+    k = nnT.diagonal(dim1=-2, dim2=-1).argmax(-1)
+    col = torch.gather(nnT, -1, k[..., None, None].expand(*k.shape, 3, 1))[..., 0]
+    n = col / torch.sqrt(torch.gather(col, -1, k[..., None])).clamp_min(1e-300)
+    sign = torch.where((n * sin_axis).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    th_pi = torch.atan2(torch.sqrt(torch.where(near_pi, s2, torch.zeros_like(s2))), cs)
+    w_pi = (sign * n) * th_pi[..., None]
+    w = torch.where(near_zero[..., None], w_zero, torch.where(near_pi[..., None], w_pi, w_regular))
+    # Translation: v = V^-1 p, V^-1 = I - W/2 + d W^2, d = (1 - th sin th / (2 (1 - cos th))) / th^2.
+    t, small_t, tht = _angle_split(w, _LOG_SERIES_T)
+    d = torch.where(small_t, _series(t, _LOG_D),
+                    (1 - tht * torch.sin(tht) / (2 * (1 - torch.cos(tht)))) / t.clamp_min(_LOG_SERIES_T))
+    W = skew(w)
+    v = p - 0.5 * (W @ p[..., None])[..., 0] + d[..., None] * (W @ (W @ p[..., None]))[..., 0]
+    return torch.cat([w, v], dim=-1)
+
+
+def dexp(xi: torch.Tensor) -> torch.Tensor:
+    """Tangent operator of the exponential, ``T(xi) = sum_k ad_xi^k / (k+1)!``. (..., 6) -> (..., 6, 6).
+
+    Closed form ``I + f1 ad + f2 ad^2 + f3 ad^3 + f4 ad^4`` (ad^5 reduces by the minimal polynomial
+    of ad on se(3)). It satisfies ``d/ds exp(xi + s dxi) = hat(T(xi) dxi) exp(xi)`` (spatial form)
+    and ``exp(xi)^-1 d/ds exp(xi + s dxi) = hat(T(-xi) dxi)`` (body form).
+    """
+    _check_last(xi, 6, "xi")
+    t, small, th = _angle_split(xi[..., :3], _SERIES_T)
+    s, c = torch.sin(th), torch.cos(th)
+    tc = t.clamp_min(_SERIES_T)
+    f1 = torch.where(small, _series(t, _T_F1), (4 - 4 * c - th * s) / (2 * tc))
+    f2 = torch.where(small, _series(t, _T_F2), (4 * th - 5 * s + th * c) / (2 * th * tc))
+    f3 = torch.where(small, _series(t, _T_F3), (2 - 2 * c - th * s) / (2 * tc * tc))
+    f4 = torch.where(small, _series(t, _T_F4), (2 * th - 3 * s + th * c) / (2 * th * tc * tc))
+    A1 = ad(xi)
+    A2 = A1 @ A1
+    A3 = A2 @ A1
+    A4 = A2 @ A2
+    eye = torch.eye(6, dtype=xi.dtype, device=xi.device)
+    return (eye + f1[..., None, None] * A1 + f2[..., None, None] * A2
+            + f3[..., None, None] * A3 + f4[..., None, None] * A4)
+
+
+def rotation_y(angle: float, dtype=_F64) -> torch.Tensor:
+    """Pose of a pure rotation by ``angle`` [rad] about the local y axis. () -> (4, 4)."""
+    return exp_se3(torch.tensor([0.0, angle, 0.0, 0.0, 0.0, 0.0], dtype=dtype))

@@ -1,0 +1,78 @@
+"""Run profiles: the ONE place that says what ``"full"`` and ``"smoke"`` mean.
+
+A notebook receives only a profile *name* (its ``parameters`` cell has
+``profile = None``, papermill or ``$CCR_PROFILE`` fills it) and asks this module for
+the sizes that go with it::
+
+    from ccrlib.profiles import get_profile, resolve_profile
+    P = get_profile(resolve_profile(profile))
+    for order in P.discretization_orders: ...
+
+- ``full``: the paper's scale; what ``results/`` holds.
+- ``smoke``: seconds-to-minutes scale, same code paths; used by the tests (nbmake) and CI.
+
+To add a setting: add a field to :class:`Profile` and give it a value in both entries
+of ``_PROFILES``. There is deliberately no default value on the fields, so a profile
+cannot silently miss one.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+DEFAULT_PROFILE = "full"
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Sizes and switches of one study profile.
+
+    :ivar name: profile name, ``"full"`` or ``"smoke"``.
+    :ivar discretization_orders: strain-basis orders swept in the convergence study
+        (notebook 01).
+    """
+
+    name: str
+    discretization_orders: tuple[int, ...]
+
+
+_PROFILES: dict[str, Profile] = {
+    "full": Profile(
+        name="full",
+        discretization_orders=(1, 2, 3, 4, 5),
+    ),
+    "smoke": Profile(
+        name="smoke",
+        discretization_orders=(1, 2, 3),
+    ),
+}
+
+PROFILE_NAMES: tuple[str, ...] = tuple(_PROFILES)
+
+
+def resolve_profile(profile: str | None = None) -> str:
+    """Return the profile name to use.
+
+    :param profile: an explicit name, or ``None`` to fall back on ``$CCR_PROFILE``,
+        then on ``"full"``.
+    :returns: a valid profile name.
+    :raises ValueError: if the chosen name is not one of :data:`PROFILE_NAMES`.
+    """
+    name = profile if profile is not None else os.environ.get("CCR_PROFILE") or DEFAULT_PROFILE
+    if name not in _PROFILES:
+        raise ValueError(
+            f"unknown profile {name!r}; valid profiles are {', '.join(PROFILE_NAMES)}"
+            " (set by the notebook parameter `profile` or the CCR_PROFILE environment variable)"
+        )
+    return name
+
+
+def get_profile(name: str | None = None) -> Profile:
+    """Return the :class:`Profile` for ``name`` (resolved with :func:`resolve_profile`).
+
+    :param name: profile name, or ``None`` for ``$CCR_PROFILE`` / ``"full"``.
+    :returns: the frozen profile.
+    :raises ValueError: for an unknown name.
+    """
+    return _PROFILES[resolve_profile(name)]
