@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 
 from .bases import bending_basis
-from .lie import Ad, Ad_inv, dexp, exp_se3, inv_se3, log_se3, rotation_y
+from .lie import Ad, Ad_inv, Ad_inv_apply, dexp, exp_se3, inv_se3, log_se3, rotation_y
 from .platform import PlatformParameters
 from .rod import RodSection, RodStack, quadrature_grid
 
@@ -30,13 +30,13 @@ MARKER_NAMES = tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, 5))
 
 @dataclass
 class ChainState:
-    """Everything the statics needs at one q (batched): poses, Jacobians, closure."""
+    """Everything the statics needs at one q (batched): poses, Jacobian increments, closure."""
 
     q: torch.Tensor           # (..., n)
     q_loc: torch.Tensor       # (..., 3, m) each rod's own coordinates, zero padded
     g: torch.Tensor           # (..., 3, S, 4, 4) world poses of the stations
     g_rel: torch.Tensor       # (..., 3, S, 4, 4) poses relative to each rod's base
-    J_own: torch.Tensor | None   # (..., 3, S, 6, m) body Jacobians w.r.t. each rod's own coordinates
+    Y: torch.Tensor | None    # (..., 3, K, 6, m) base-frame Jacobian increments of each step
     T_pose: torch.Tensor | None  # (..., 6, 6) body Jacobian of the object's base w.r.t. q_pose
     e: torch.Tensor           # (..., n_c) closure error (eq. 13)
     A: torch.Tensor | None    # (..., n_c, n) constraint Jacobian (eq. 14)
@@ -128,32 +128,37 @@ class ClosedChainModel:
 
     def _state(self, q: torch.Tensor, jacobian: bool = True) -> ChainState:
         q_loc = self.local_coordinates(q)
-        g_rel, J_own = self.stack.kinematics(q_loc, jacobian)
+        g_rel, Y = self.stack.poses_and_increments(q_loc, jacobian)
         q_pose = q[..., self.slices["pose"]]
         g_obj0 = exp_se3(q_pose)
         g = torch.cat([self.arm_bases[:, None] @ g_rel[..., :2, :, :, :],
                        (g_obj0[..., None, :, :] @ g_rel[..., 2, :, :, :])[..., None, :, :, :]], dim=-4)
-        T_pose = dexp(-q_pose) if jacobian else None
         # Connection 1: A = CR1 tip, B = object base. Connection 2: A = CR2 tip R_y(pi), B = object tip.
-        gA = torch.stack([g[..., ARM1, self._tip[ARM1], :, :],
-                          g[..., ARM2, self._tip[ARM2], :, :] @ self.connection_offset], dim=-3)
-        gB = torch.stack([g[..., OBJ, 0, :, :], g[..., OBJ, self._tip[OBJ], :, :]], dim=-3)
+        tips = g[..., self._tip, :, :].diagonal(dim1=-4, dim2=-3).permute(*range(q.ndim - 1), -1, -3, -2)
+        gA = torch.stack([tips[..., ARM1, :, :], tips[..., ARM2, :, :] @ self.connection_offset], dim=-3)
+        gB = torch.stack([g_obj0, tips[..., OBJ, :, :]], dim=-3)
         gBA = inv_se3(gB) @ gA
         e = log_se3(gBA).reshape(*q.shape[:-1], 12)
-        A = None
-        if jacobian:
-            JA = torch.stack([self.jacobian_at(J_own, None, g_rel, ARM1, self._tip[ARM1]),
-                              self._ad_inv_offset @ self.jacobian_at(J_own, None, g_rel, ARM2, self._tip[ARM2])], -3)
-            JB = torch.stack([self.jacobian_at(J_own, T_pose, g_rel, OBJ, 0),
-                              self.jacobian_at(J_own, T_pose, g_rel, OBJ, self._tip[OBJ])], -3)
-            A = (Ad(gBA) @ JA - JB).reshape(*q.shape[:-1], 12, self.n)
-        return ChainState(q, q_loc, g, g_rel, J_own, T_pose, e, A)
+        if not jacobian:
+            return ChainState(q, q_loc, g, g_rel, None, None, e, None)
+        T_pose = dexp(-q_pose)
+        # Body Jacobians of the rod tips w.r.t. their own coordinates: Ad_{g_tip}^-1 sum_k Y_k.
+        J_tip = Ad_inv_apply(g_rel[..., self._tip, :, :].diagonal(dim1=-4, dim2=-3).permute(
+            *range(q.ndim - 1), -1, -3, -2), Y.sum(-3))                            # (..., 3, 6, m)
+        JA1 = J_tip[..., ARM1, :, :] @ self._sel[ARM1]
+        JA2 = self._ad_inv_offset @ (J_tip[..., ARM2, :, :] @ self._sel[ARM2])
+        JB1 = T_pose @ self._sel_pose
+        JB2 = J_tip[..., OBJ, :, :] @ self._sel[OBJ] + Ad_inv(g_rel[..., OBJ, self._tip[OBJ], :, :]) @ JB1
+        JA, JB = torch.stack([JA1, JA2], dim=-3), torch.stack([JB1, JB2], dim=-3)
+        A = (Ad(gBA) @ JA - JB).reshape(*q.shape[:-1], 12, self.n)
+        return ChainState(q, q_loc, g, g_rel, Y, T_pose, e, A)
 
-    def jacobian_at(self, J_own, T_pose, g_rel, rod: int, station: int) -> torch.Tensor:
-        """Body Jacobian of one station w.r.t. all of q (eq. 5). Returns (..., 6, n)."""
-        J = J_own[..., rod, station, :, :] @ self._sel[rod]
+    def jacobian_at(self, st: ChainState, rod: int, station: int) -> torch.Tensor:
+        """Body Jacobian of one station of one rod w.r.t. all of q (eq. 5). Returns (..., 6, n)."""
+        Js = st.Y[..., rod, :station, :, :].sum(-3)
+        J = Ad_inv_apply(st.g_rel[..., rod, station, :, :], Js) @ self._sel[rod]
         if rod == OBJ:
-            J = J + Ad_inv(g_rel[..., OBJ, station, :, :]) @ T_pose @ self._sel_pose
+            J = J + Ad_inv(st.g_rel[..., OBJ, station, :, :]) @ st.T_pose @ self._sel_pose
         return J
 
     def poses(self, q) -> torch.Tensor:
@@ -163,7 +168,7 @@ class ClosedChainModel:
     def markers(self, q) -> torch.Tensor:
         """World positions of the eight markers CR1_M1..M4, CR2_M1..M4 [m]. (..., n) -> (..., 8, 3)."""
         q = self._as_q(q)
-        g_rel, _ = self.stack.kinematics(self.local_coordinates(q), jacobian=False)
+        g_rel, _ = self.stack.poses_and_increments(self.local_coordinates(q), jacobian=False)
         p = (self.arm_bases[:, None] @ g_rel[..., :2, self._marker_idx, :, :])[..., :3, 3]
         return p.reshape(*q.shape[:-1], 8, 3)
 
@@ -178,13 +183,15 @@ class ClosedChainModel:
     # -- statics --------------------------------------------------------------------------------
     def gravity_force(self, st: ChainState) -> torch.Tensor:
         """Generalised gravity F_g(q) = int J^T M Ad_g^-1 G dX (eq. 9). Returns (..., n)."""
-        f_loc = self.stack.gravity_local(st.g[..., :3, :3], st.J_own, self.gravity_vector)
+        R0 = torch.cat([self.arm_bases[:, :3, :3].expand(*st.q.shape[:-1], 2, 3, 3),
+                        st.g[..., OBJ:, 0, :3, :3]], dim=-3)                    # base rotations
+        grav_base = (R0.transpose(-1, -2) @ self.gravity_vector)                  # (..., 3, 3)
+        f_loc = self.stack.gravity_local(st.g_rel, st.Y, grav_base)
         F = f_loc.reshape(*f_loc.shape[:-2], -1) @ self._scatter
         # The free joint carries the object's whole weight: the wrench about the object's base,
         # in its base frame, mapped by the free joint's Jacobian T(-q_pose).
         w = self.stack.weights[OBJ] * self.stack.rho_area[OBJ]               # (S,) [kg]
-        g0 = st.g[..., OBJ, 0, :, :]
-        f_base = g0[..., :3, :3].transpose(-1, -2) @ self.gravity_vector       # (..., 3) per unit mass
+        f_base = grav_base[..., OBJ, :]
         c = (w[:, None] * st.g_rel[..., OBJ, :, :3, 3]).sum(-2)               # first mass moment
         wrench = torch.cat([torch.linalg.cross(c, f_base, dim=-1), w.sum() * f_base], dim=-1)
         return F + ((st.T_pose.transpose(-1, -2) @ wrench[..., None])[..., 0]) @ self._sel_pose

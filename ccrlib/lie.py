@@ -20,7 +20,7 @@ import torch
 
 __all__ = [
     "skew", "unskew", "hat", "vee", "ad", "coad", "Ad", "Ad_inv", "coAd", "inv_se3",
-    "exp_se3", "log_se3", "dexp", "rotation_y",
+    "exp_se3", "log_se3", "dexp", "ad_apply", "dexp_apply", "Ad_apply", "Ad_inv_apply", "rotation_y",
 ]
 
 _F64 = torch.float64
@@ -179,14 +179,14 @@ def exp_se3(xi: torch.Tensor) -> torch.Tensor:
     a = torch.where(small, _series(t, _EXP_A), s / th)
     b = torch.where(small, _series(t, _EXP_B), (1 - co) / t.clamp_min(_SERIES_T))
     c = torch.where(small, _series(t, _EXP_C), (th - s) / (th * t.clamp_min(_SERIES_T)))
-    W = skew(w)
-    W2 = W @ W
+    # W^2 = w w^T - t I, so R and p need no matrix products.
+    wwT = w[..., :, None] * w[..., None, :]
     eye = torch.eye(3, dtype=xi.dtype, device=xi.device)
-    R = eye + a[..., None, None] * W + b[..., None, None] * W2
-    V = eye + b[..., None, None] * W + c[..., None, None] * W2
-    p = (V @ v[..., None])
+    R = (1 - b * t)[..., None, None] * eye + a[..., None, None] * skew(w) + b[..., None, None] * wwT
+    wxv = torch.linalg.cross(w, v, dim=-1)
+    p = v + b[..., None] * wxv + c[..., None] * torch.linalg.cross(w, wxv, dim=-1)
     bottom = xi.new_tensor([[0.0, 0.0, 0.0, 1.0]]).expand(*xi.shape[:-1], 1, 4)
-    return torch.cat([torch.cat([R, p], dim=-1), bottom], dim=-2)
+    return torch.cat([torch.cat([R, p[..., None]], dim=-1), bottom], dim=-2)
 
 
 def log_se3(g: torch.Tensor) -> torch.Tensor:
@@ -251,6 +251,46 @@ def dexp(xi: torch.Tensor) -> torch.Tensor:
     eye = torch.eye(6, dtype=xi.dtype, device=xi.device)
     return (eye + f1[..., None, None] * A1 + f2[..., None, None] * A2
             + f3[..., None, None] * A3 + f4[..., None, None] * A4)
+
+
+def ad_apply(xi: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """``ad_xi @ Y`` without forming ad_xi: (..., 6), (..., 6, m) -> (..., 6, m)."""
+    w, v = xi[..., :3, None], xi[..., 3:, None]
+    ya, yb = Y[..., :3, :], Y[..., 3:, :]
+    wa = torch.linalg.cross(w.expand_as(ya), ya, dim=-2)
+    lin = torch.linalg.cross(v.expand_as(ya), ya, dim=-2) + torch.linalg.cross(w.expand_as(yb), yb, dim=-2)
+    return torch.cat([wa, lin], dim=-2)
+
+
+def dexp_apply(xi: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """``dexp(xi) @ Y`` by repeated application of ad_xi: (..., 6), (..., 6, m) -> (..., 6, m)."""
+    _check_last(xi, 6, "xi")
+    t, small, th = _angle_split(xi[..., :3], _SERIES_T)
+    s, c = torch.sin(th), torch.cos(th)
+    tc = t.clamp_min(_SERIES_T)
+    f = [torch.where(small, _series(t, _T_F1), (4 - 4 * c - th * s) / (2 * tc)),
+         torch.where(small, _series(t, _T_F2), (4 * th - 5 * s + th * c) / (2 * th * tc)),
+         torch.where(small, _series(t, _T_F3), (2 - 2 * c - th * s) / (2 * tc * tc)),
+         torch.where(small, _series(t, _T_F4), (2 * th - 3 * s + th * c) / (2 * th * tc * tc))]
+    out, term = Y, Y
+    for fk in f:
+        term = ad_apply(xi, term)
+        out = out + fk[..., None, None] * term
+    return out
+
+
+def Ad_apply(g: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """``Ad_g @ Y = [R Ya; p x (R Ya) + R Yb]``: (..., 4, 4), (..., 6, m) -> (..., 6, m)."""
+    R, p = g[..., :3, :3], g[..., :3, 3:4]
+    ra = R @ Y[..., :3, :]
+    return torch.cat([ra, torch.linalg.cross(p.expand_as(ra), ra, dim=-2) + R @ Y[..., 3:, :]], dim=-2)
+
+
+def Ad_inv_apply(g: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """``Ad_{g^-1} @ Y = [R^T Ya; R^T (Yb - p x Ya)]``: (..., 4, 4), (..., 6, m) -> (..., 6, m)."""
+    Rt, p = g[..., :3, :3].transpose(-1, -2), g[..., :3, 3:4]
+    ya = Y[..., :3, :]
+    return torch.cat([Rt @ ya, Rt @ (Y[..., 3:, :] - torch.linalg.cross(p.expand_as(ya), ya, dim=-2))], dim=-2)
 
 
 def rotation_y(angle: float, dtype=_F64) -> torch.Tensor:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from .bases import StrainBasis
-from .lie import Ad_inv, ad, dexp, exp_se3, skew
+from .lie import Ad_apply, Ad_inv_apply, ad, ad_apply, dexp_apply, exp_se3, skew
 
 __all__ = ["RodSection", "quadrature_grid", "RodStack", "OpenRod", "REFERENCE_STRAIN"]
 
@@ -146,6 +146,16 @@ class RodStack:
         self.xi_star = torch.tensor(REFERENCE_STRAIN, dtype=_F64)
         self.sigma = torch.tensor([s.stiffness_density for s in sections], dtype=_F64)   # (R, 6)
         self.rho_area = torch.tensor([s.density * s.area for s in sections], dtype=_F64)  # (R,)
+        # Flattened bases, so that strains are one batched product per rod: xi = q_loc @ flat[r].
+        self._phi_z_flat = phi_z.permute(0, 4, 1, 2, 3).reshape(self.R, self.m, -1)
+        self._phi_s_flat = phi_s.permute(0, 3, 1, 2).reshape(self.R, self.m, -1)
+        # Z = dOmega/dq is affine in q: Z = Z0 + sum_j q_j Z1_j (ad is bilinear), precomputed.
+        p1, p2 = phi_z[:, :, 0], phi_z[:, :, 1]                          # (R, K, 6, m)
+        ch2 = (self._magnus_c * h * h)[..., None, None]
+        xs = self.xi_star.expand(self.R, self.K, 6)
+        self._z0 = 0.5 * h[..., None, None] * (p1 + p2) + ch2 * (ad(xs) @ (p2 - p1))
+        z1 = torch.stack([ch2 * (ad(p1[..., j]) @ p2 - ad(p2[..., j]) @ p1) for j in range(self.m)], 1)
+        self._z1_flat = z1.reshape(self.R, self.m, -1)                    # (R, m, K*6*m)
 
     # -- stations -------------------------------------------------------------------------------
     def station(self, r: int, xbar: float) -> int:
@@ -163,7 +173,8 @@ class RodStack:
     # -- strains and kinematics -----------------------------------------------------------------
     def strains(self, q_loc: torch.Tensor) -> torch.Tensor:
         """Strain twists xi = B_xi q + xi* at the stations (eq. 3). (..., R, m) -> (..., R, S, 6)."""
-        return (self.phi_s @ q_loc[..., :, None, :, None])[..., 0] + self.xi_star
+        xi = torch.einsum("...rm,rmx->...rx", q_loc, self._phi_s_flat)
+        return xi.reshape(*q_loc.shape[:-1], self.S, 6) + self.xi_star
 
     def magnus(self, q_loc: torch.Tensor, jacobian: bool = True):
         """Zanna/Magnus increments of every step and their derivatives (eq. 4).
@@ -171,41 +182,48 @@ class RodStack:
         ``Omega = h/2 (xi1 + xi2) + sqrt(3) h^2 / 12 ad_xi1 xi2`` with xi at the two Gauss points of the
         step; ``Z = dOmega/dq``. Returns Omega (..., R, K, 6) and Z (..., R, K, 6, m) (or None).
         """
-        xi = (self.phi_z @ q_loc[..., :, None, None, :, None])[..., 0] + self.xi_star
+        xi = torch.einsum("...rm,rmx->...rx", q_loc, self._phi_z_flat)
+        xi = xi.reshape(*q_loc.shape[:-1], self.K, 2, 6) + self.xi_star
         xi1, xi2 = xi[..., 0, :], xi[..., 1, :]
         h = self.h[..., None]
-        ch2 = self._magnus_c * h * h
-        ad1 = ad(xi1)
-        omega = 0.5 * h * (xi1 + xi2) + ch2 * (ad1 @ xi2[..., None])[..., 0]
+        omega = 0.5 * h * (xi1 + xi2) + (self._magnus_c * h * h) * ad_apply(xi1, xi2[..., None])[..., 0]
         if not jacobian:
             return omega, None
-        p1, p2 = self.phi_z[:, :, 0], self.phi_z[:, :, 1]
-        Z = (0.5 * h[..., None] * (p1 + p2)
-             + ch2[..., None] * (ad1 @ p2 - ad(xi2) @ p1))
+        Z = self._z0 + torch.einsum("...rj,rjx->...rx", q_loc, self._z1_flat).reshape(
+            *q_loc.shape[:-1], self.K, 6, self.m)
         return omega, Z
 
-    def kinematics(self, q_loc: torch.Tensor, jacobian: bool = True):
-        """Local poses and geometric (body) Jacobians at every station (eqs. 4-5).
+    def poses_and_increments(self, q_loc: torch.Tensor, jacobian: bool = True):
+        """Local poses at the stations and each step's contribution to the Jacobian.
 
-        ``g_{s+1} = g_s exp(Omega_s)`` and ``J_{s+1} = Ad_{exp(Omega_s)}^-1 (J_s + T(Omega_s) Z_s)``,
-        from ``g_0 = I``, ``J_0 = 0``. Returns g (..., R, S, 4, 4) and J (..., R, S, 6, m) (or None);
-        J maps the rod's own coordinate rates to the body twist of the section.
+        ``g_{s+1} = g_s exp(Omega_s)`` from ``g_0 = I``. The step increments, in the base frame, are
+        ``Y_k = Ad_{g_k} T(Omega_k) Z_k`` (T the spatial-form dexp, so the perturbation enters at
+        g_k), so that the base-frame Jacobian of station s is
+        ``sum_{k<s} Y_k`` and its body Jacobian ``Ad_{g_s}^-1 sum_{k<s} Y_k`` (eq. 5: J(X) =
+        Ad_{g(X)}^-1 int_0^X Ad_g B_xi ds, integrated step by step with the Magnus increments).
+        Returns g (..., R, S, 4, 4) and Y (..., R, K, 6, m) (or None).
         """
         omega, Z = self.magnus(q_loc, jacobian)
         E = exp_se3(omega)
-        batch = E.shape[:-4]
-        g = [torch.eye(4, dtype=_F64).expand(*batch, self.R, 4, 4)]
+        g = [torch.eye(4, dtype=_F64).expand(*E.shape[:-4], self.R, 4, 4)]
         for k in range(self.K):
             g.append(g[-1] @ E[..., k, :, :])
         g = torch.stack(g, dim=-3)
         if not jacobian:
             return g, None
-        ad_inv = Ad_inv(E)
-        TZ = dexp(omega) @ Z
-        J = [torch.zeros(*batch, self.R, 6, self.m, dtype=_F64)]
-        for k in range(self.K):
-            J.append(ad_inv[..., k, :, :] @ (J[-1] + TZ[..., k, :, :]))
-        return g, torch.stack(J, dim=-3)
+        return g, Ad_apply(g[..., :-1, :, :], dexp_apply(omega, Z))
+
+    def kinematics(self, q_loc: torch.Tensor, jacobian: bool = True):
+        """Local poses and geometric (body) Jacobians at every station (eqs. 4-5).
+
+        Returns g (..., R, S, 4, 4) and J (..., R, S, 6, m) (or None); J maps the rod's own
+        coordinate rates to the body twist of each section.
+        """
+        g, Y = self.poses_and_increments(q_loc, jacobian)
+        if not jacobian:
+            return g, None
+        Js = torch.cat([torch.zeros_like(Y[..., :1, :, :]), torch.cumsum(Y, dim=-3)], dim=-3)
+        return g, Ad_inv_apply(g, Js)
 
     # -- statics --------------------------------------------------------------------------------
     def stiffness(self) -> torch.Tensor:
@@ -218,15 +236,18 @@ class RodStack:
         d = self.strains(q_loc) - self.xi_star
         return 0.5 * (self.weights * (d * d * self.sigma[:, None, :]).sum(-1)).sum(-1)
 
-    def gravity_local(self, rotations: torch.Tensor, J: torch.Tensor, gravity: torch.Tensor) -> torch.Tensor:
-        """Own-coordinate part of F_g = int rho A J_lin^T R^T g dX (eq. 9).
+    def gravity_local(self, g: torch.Tensor, Y: torch.Tensor, gravity: torch.Tensor) -> torch.Tensor:
+        """Own-coordinate part of F_g = int rho A (dp/dq)^T g dX (eq. 9).
 
-        Args: world rotations of the sections (..., R, S, 3, 3), local Jacobians (..., R, S, 6, m),
-        gravity acceleration vector (3,) [m/s^2] in the world. Returns (..., R, m) [N m or N].
+        Args: local poses g (..., R, S, 4, 4) and increments Y (..., R, K, 6, m) from
+        :meth:`poses_and_increments`; gravity acceleration in each rod's base frame (..., R, 3)
+        [m/s^2]. The weight of the stations beyond each step, as a wrench about the base origin,
+        is accumulated from the tip: ``F = sum_k Y_k^T W_{k+1}``. Returns (..., R, m).
         """
-        a = (rotations.transpose(-1, -2) @ gravity)                         # (..., R, S, 3), body frame
-        f = (J[..., 3:, :].transpose(-1, -2) @ a[..., None])[..., 0]         # (..., R, S, m)
-        return ((self.weights * self.rho_area[:, None])[..., None] * f).sum(-2)
+        f = (self.weights * self.rho_area[:, None])[..., None] * gravity[..., None, :]   # (..., R, S, 3)
+        w = torch.cat([torch.linalg.cross(g[..., :3, 3], f, dim=-1), f], dim=-1)        # (..., R, S, 6)
+        w_beyond = torch.flip(torch.cumsum(torch.flip(w[..., 1:, :], [-2]), dim=-2), [-2])
+        return (Y.transpose(-1, -2) @ w_beyond[..., None])[..., 0].sum(-2)
 
     def tendon_geometry(self, q_loc: torch.Tensor, offsets: torch.Tensor, rods: slice = slice(None)):
         """Tendon lengths and generalised forces per unit tension, for tendons parallel to the backbone.
@@ -240,7 +261,7 @@ class RodStack:
         default). Returns lengths (..., R', T) [m] and forces per unit tension (..., R', T, m).
         """
         phi, weights = self.phi_s[rods], self.weights[rods]
-        xi = ((phi @ q_loc[..., rods, None, :, None])[..., 0] + self.xi_star)[..., :, None, :, :]
+        xi = self.strains(q_loc)[..., rods, None, :, :]                 # (..., R', 1, S, 6)
         r_hat = skew(offsets)[:, :, None, :, :]                       # (R, T, 1, 3, 3)
         v = xi[..., 3:] - (r_hat @ xi[..., :3, None])[..., 0]          # gamma + kappa x r, (..., R, T, S, 3)
         norm = torch.linalg.vector_norm(v, dim=-1)                    # (..., R, T, S)
@@ -273,14 +294,18 @@ class OpenRod:
 
     def residual(self, q: torch.Tensor, tensions=None, tip_force=None) -> torch.Tensor:
         """Static residual ``B u + F_g + J_tip^T w_tip - K q``. (..., n) -> (..., n)."""
-        g_loc, J = self.stack.kinematics(q[..., None, :])
-        g = self.base @ g_loc
-        R = g[..., :3, :3]
-        out = self.stack.gravity_local(R, J, self.gravity)[..., 0, :] - q @ self.K
+        q_loc = q[..., None, :]
+        g, Y = self.stack.poses_and_increments(q_loc)
+        g_base = (self.base[:3, :3].T @ self.gravity).expand(*q_loc.shape[:-1], 3)
+        out = self.stack.gravity_local(g, Y, g_base)[..., 0, :] - q @ self.K
         if tensions is not None and self.offsets.shape[1]:
-            _, b = self.stack.tendon_geometry(q[..., None, :], self.offsets)
+            _, b = self.stack.tendon_geometry(q_loc, self.offsets)
             out = out + (torch.as_tensor(tensions, dtype=_F64)[..., None] * b[..., 0, :, :]).sum(-2)
         if tip_force is not None:
-            f_body = R[..., 0, -1, :, :].transpose(-1, -2) @ torch.as_tensor(tip_force, dtype=_F64)
-            out = out + (J[..., 0, -1, 3:, :].transpose(-1, -2) @ f_body[..., None])[..., 0]
+            # Base-frame Jacobian of the tip: linear velocity of the tip point is J_lin - p^ J_ang.
+            Js = Y[..., 0, :, :, :].sum(-3)
+            p = g[..., 0, -1, :3, 3]
+            dp = Js[..., 3:, :] - torch.linalg.cross(p[..., :, None].expand_as(Js[..., :3, :]), Js[..., :3, :], dim=-2)
+            f = self.base[:3, :3].T @ torch.as_tensor(tip_force, dtype=_F64)
+            out = out + (dp.transpose(-1, -2) @ f[..., None])[..., 0]
         return out

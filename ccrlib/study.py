@@ -9,7 +9,9 @@ with ``jupytext.read``, executes it with papermill (kernel ``python3``, working
 directory = the notebooks folder, parameter ``profile`` injected after the cell tagged
 ``parameters``) and writes the executed notebook to ``<results root>/notebooks/NN_*.ipynb``.
 
-The results root is ``--out`` if given, else ``$CCR_RESULTS``, else ``<repo>/results``.
+The results root is ``--out`` if given, else ``$CCR_RESULTS``, else ``<repo>/results``
+for the full profile and ``<repo>/results-<profile>`` (gitignored) for any other, so a
+smoke run never overwrites the committed full results.
 The kernels inherit the environment, so the runner exports
 
 - ``PYTHONPATH`` (repo root prepended): the kernels can ``import ccrlib``;
@@ -246,6 +248,24 @@ def _describe_failure(name: str, failure: dict[str, Any]) -> str:
 # --------------------------------------------------------------------------------------
 
 
+def results_root_for(profile: str, out: str | os.PathLike[str] | None = None) -> Path:
+    """Return the results root a run writes to.
+
+    ``out`` if given, else ``$CCR_RESULTS`` if set, else ``<repo>/results`` for the
+    full profile. A non-full profile with neither goes to ``<repo>/results-<profile>``
+    (gitignored): a smoke run must never overwrite the committed full results.
+
+    :param profile: resolved profile name.
+    :param out: explicit results root, or ``None``.
+    :returns: absolute path (not created).
+    """
+    if out is not None:
+        return Path(out).expanduser().resolve()
+    if os.environ.get("CCR_RESULTS") or profile == "full":
+        return Path(os.environ.get("CCR_RESULTS") or paths.ROOT / "results").expanduser().resolve()
+    return paths.ROOT / f"results-{profile}"
+
+
 def run_study(
     profile: str | None = None,
     only: Sequence[str] | None = None,
@@ -256,7 +276,8 @@ def run_study(
 
     :param profile: ``"full"`` or ``"smoke"``; ``None`` -> ``$CCR_PROFILE`` -> ``"full"``.
     :param only: notebook numbers or stems to run (see :func:`find_notebooks`); ``None`` runs all.
-    :param out: results root; ``None`` -> ``$CCR_RESULTS`` -> ``<repo>/results``.
+    :param out: results root; ``None`` -> ``$CCR_RESULTS`` -> ``<repo>/results`` (full)
+        or ``<repo>/results-<profile>`` (other profiles), see :func:`results_root_for`.
     :param notebooks_dir: folder of the ``NN_*.py`` sources; ``None`` -> ``<repo>/notebooks``.
     :returns: the manifest (also written to ``<results root>/manifest.json``). Its
         ``"status"`` is ``"ok"`` or ``"failed"``; on failure ``manifest["failure"]``
@@ -270,7 +291,7 @@ def run_study(
 
     profile = resolve_profile(profile)
     nb_dir = Path(notebooks_dir).resolve() if notebooks_dir is not None else paths.NOTEBOOKS
-    results_root = Path(out).expanduser().resolve() if out is not None else paths.results_dir()
+    results_root = results_root_for(profile, out)
     sources = find_notebooks(nb_dir, only)
     if not sources:
         raise ValueError(f"no notebooks NN_*.py found in {nb_dir}")
@@ -395,7 +416,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--out",
         metavar="DIR",
         default=None,
-        help="results root (default: $CCR_RESULTS, else <repo>/results)",
+        help="results root (default: $CCR_RESULTS, else <repo>/results for full, <repo>/results-smoke for smoke)",
     )
     parser.add_argument(
         "--notebooks",

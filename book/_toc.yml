@@ -1,0 +1,3 @@
+# Table of contents (Jupyter Book 1). Chapters are added as the study grows.
+format: jb-book
+root: index
