@@ -25,6 +25,7 @@ __all__ = ["ClosedChainModel", "ChainState"]
 
 _F64 = torch.float64
 ARM1, ARM2, OBJ = 0, 1, 2
+_CHUNK = 4096                      # samples per block in batched residual evaluations
 MARKER_NAMES = tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, 5))
 
 
@@ -91,6 +92,12 @@ class ClosedChainModel:
         offsets = p.tendon_offset * torch.stack([torch.zeros(4, dtype=_F64), torch.cos(phi), torch.sin(phi)], -1)
         self.tendon_offsets = offsets.expand(2, 4, 3).clone()                 # (arm, tendon 0/90/180/270, 3)
         self.K = self._scatter.T @ torch.block_diag(*self.stack.stiffness()) @ self._scatter
+        # With bending-only arm bases (no torsion, extension or shear) the tendon tangent in the
+        # section frame is exactly the backbone tangent, so the tendon forces do not depend on q
+        # (gvs-notes, sec. 3); otherwise they are evaluated at each q.
+        o = self.arm_basis.orders
+        self.constant_actuation = o[0] is None and all(x is None for x in o[3:])
+        self._tendon_forces0 = self._tendon_forces(torch.zeros(self.n, dtype=_F64))
         self.marker_names = MARKER_NAMES
         self._marker_idx = [self.stack.station(ARM1, x) for x in marker_xbar]
         self._tip = [self.stack.tip(r) for r in range(3)]
@@ -203,9 +210,8 @@ class ClosedChainModel:
         0, 90, 180, 270 deg (platform.md).
         """
         q = self._as_q(q)
-        lengths, b = self.stack.tendon_geometry(self.local_coordinates(q), self.tendon_offsets, slice(0, 2))
-        b = torch.stack([b[..., 0, :, :] @ self._sel[ARM1], b[..., 1, :, :] @ self._sel[ARM2]], dim=-3)
-        return lengths, b
+        lengths, _ = self.stack.tendon_geometry(self.local_coordinates(q), self.tendon_offsets, slice(0, 2))
+        return lengths, self._tendon_forces(q).reshape(*q.shape[:-1], 2, 4, self.n)
 
     def tendon_lengths(self, q) -> torch.Tensor:
         """Lengths of the eight tendons along their routing [m]. (..., n) -> (..., 2, 4)."""
@@ -227,14 +233,19 @@ class ClosedChainModel:
         """tau_a = B_q(q) u [N m or N]. (..., n), (..., 4) -> (..., n)."""
         return self._actuation_force(self._as_q(q), self._as_u(u))
 
-    def _actuation_force(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        # Tension on the 0/90 deg tendon of each pair is relu(u), on the 180/270 deg one relu(-u).
+    def _tendon_forces(self, q: torch.Tensor) -> torch.Tensor:
+        """Generalised forces per unit tension of the eight tendons, (..., 8, n): CR1 0, 90, 180,
+        270 deg, then CR2."""
         _, b = self.stack.tendon_geometry(self.local_coordinates(q), self.tendon_offsets, slice(0, 2))
-        tension = torch.stack([torch.relu(u), torch.relu(-u)], dim=-2).reshape(*u.shape[:-1], 2, 2, 2)
-        # tension[..., side, arm, pair] -> per arm, per tendon (0, 90, 180, 270)
-        t = tension.permute(*range(tension.ndim - 3), -2, -3, -1).reshape(*u.shape[:-1], 2, 4)
-        f_loc = (t[..., None] * b).sum(-2)                                      # (..., 2, m)
-        return f_loc[..., 0, :] @ self._sel[ARM1] + f_loc[..., 1, :] @ self._sel[ARM2]
+        return torch.cat([b[..., 0, :, :] @ self._sel[ARM1], b[..., 1, :, :] @ self._sel[ARM2]], dim=-2)
+
+    def _actuation_force(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        b = self._tendon_forces0 if self.constant_actuation else self._tendon_forces(q)
+        # Tension on the 0/90 deg tendon of each pair is relu(u), on the 180/270 deg one relu(-u);
+        # reorder (u1..u4 -> CR1 0/90, CR2 0/90) to the tendon order of _tendon_forces.
+        pos, neg = torch.relu(u), torch.relu(-u)
+        t = torch.cat([pos[..., :2], neg[..., :2], pos[..., 2:], neg[..., 2:]], dim=-1)   # (..., 8)
+        return (t[..., None, :] @ b)[..., 0, :]
 
     def elastic_energy(self, q) -> torch.Tensor:
         """Elastic energy of the three rods [J]. (..., n) -> (...)."""
@@ -274,6 +285,17 @@ class ClosedChainModel:
         return self._residual(self._as_q(q), self._as_u(u))
 
     def _residual(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        batch = torch.broadcast_shapes(q.shape[:-1], u.shape[:-1])
+        if math.prod(batch) > _CHUNK:
+            # Large batches in blocks: the intermediate tensors then stay cache-sized (about 20 %
+            # faster on 2 cores for the 11^4 grid), and memory stays bounded.
+            qf, uf = q.expand(*batch, self.n).reshape(-1, self.n), u.expand(*batch, self.n_u).reshape(-1, self.n_u)
+            out = torch.cat([self._residual_block(qf[i:i + _CHUNK], uf[i:i + _CHUNK])
+                             for i in range(0, len(qf), _CHUNK)])
+            return out.reshape(*batch, -1)
+        return self._residual_block(q, u)
+
+    def _residual_block(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         st = self._state(q)
         E_phys = self._project(st.A, self._generalized_force(st, u))
         return torch.cat([E_phys, st.e.expand(*E_phys.shape[:-1], self.n_c)], dim=-1)

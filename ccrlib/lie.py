@@ -50,12 +50,47 @@ _ASIN_OVER_X = (1.0, 1 / 6, 3 / 40, 5 / 112, 35 / 1152, 63 / 2816, 231 / 13312, 
 _LOG_D = (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160, 691 / 1307674368000)
 
 
-def _series(t: torch.Tensor, coeffs: tuple[float, ...]) -> torch.Tensor:
-    """Horner evaluation of sum_i coeffs[i] t^i."""
-    out = torch.full_like(t, coeffs[-1])
-    for c in coeffs[-2::-1]:
-        out = out * t + c
+def _series_matrix(*series: tuple[float, ...]) -> torch.Tensor:
+    """(terms, functions) matrix of Taylor coefficients, zero padded."""
+    n = max(len(c) for c in series)
+    return torch.tensor([[c[i] if i < len(c) else 0.0 for c in series] for i in range(n)], dtype=_F64)
+
+
+def _power_series(t: torch.Tensor, series: torch.Tensor) -> torch.Tensor:
+    """sum_i series[i, j] t^i for each function j: (...,) -> (..., k).
+
+    The powers 0 and 1 are written out, so that first and second derivatives at t = 0 are finite.
+    """
+    t1 = t[..., None]
+    powers = torch.cat([torch.ones_like(t1), t1,
+                        t1 ** torch.arange(2, series.shape[0], dtype=t.dtype, device=t.device)], dim=-1)
+    return powers @ series.to(t)
+
+
+def _coefficients(t: torch.Tensor, threshold: float, series: torch.Tensor, closed_form) -> torch.Tensor:
+    """Several functions of theta^2 = t at once: (..., ) -> (..., k).
+
+    Below ``threshold`` the Taylor series (one product of the powers of t with the coefficient
+    matrix); above it ``closed_form(theta, t)`` (evaluated only when some entry needs it, and at a
+    safe angle elsewhere, so that autograd never meets 0/0).
+    """
+    small = t < threshold
+    out = _power_series(t, series)
+    if not bool(small.all()):
+        ts = torch.where(small, torch.full_like(t, 4 * threshold), t)
+        out = torch.where(small[..., None], out, closed_form(torch.sqrt(ts), ts))
     return out
+
+
+def _exp_closed(th, t):
+    s, c = torch.sin(th), torch.cos(th)
+    return torch.stack([s / th, (1 - c) / t, (th - s) / (th * t)], dim=-1)
+
+
+def _dexp_closed(th, t):
+    s, c = torch.sin(th), torch.cos(th)
+    return torch.stack([(4 - 4 * c - th * s) / (2 * t), (4 * th - 5 * s + th * c) / (2 * th * t),
+                        (2 - 2 * c - th * s) / (2 * t * t), (2 * th - 3 * s + th * c) / (2 * th * t * t)], dim=-1)
 
 
 def _constant_map(rows: int, cols: int, entries) -> torch.Tensor:
@@ -73,6 +108,11 @@ def _skew_entries(row0: int, col0: int, k0: int):
             (row0 + 1, col0 + 0, k0 + 2, 1.0), (row0 + 1, col0 + 2, k0 + 0, -1.0),
             (row0 + 2, col0 + 0, k0 + 1, -1.0), (row0 + 2, col0 + 1, k0 + 0, 1.0)]
 
+
+_EXP_SERIES = _series_matrix(_EXP_A, _EXP_B, _EXP_C)
+_DEXP_SERIES = _series_matrix(_T_F1, _T_F2, _T_F3, _T_F4)
+_LOG_D_SERIES = _series_matrix(_LOG_D)
+_ASIN_SERIES = _series_matrix(_ASIN_OVER_X)
 
 _SKEW_MAP = _constant_map(3, 3, _skew_entries(0, 0, 0))
 _HAT_MAP = _constant_map(4, 4, _skew_entries(0, 0, 0) + [(i, 3, 3 + i, 1.0) for i in range(3)])
@@ -158,14 +198,6 @@ def inv_se3(g: torch.Tensor) -> torch.Tensor:
     return torch.cat([torch.cat([Rt, p], dim=-1), g[..., 3:4, :]], dim=-2)
 
 
-def _angle_split(w: torch.Tensor, threshold: float):
-    """theta^2, a mask of the small-angle branch and a safe theta for the closed-form branch."""
-    t = (w * w).sum(-1)
-    small = t < threshold
-    th = torch.sqrt(torch.where(small, torch.ones_like(t), t))
-    return t, small, th
-
-
 def exp_se3(xi: torch.Tensor) -> torch.Tensor:
     """Exponential map se(3) -> SE(3) of a twist ``(w; v)``. (..., 6) -> (..., 4, 4).
 
@@ -174,11 +206,9 @@ def exp_se3(xi: torch.Tensor) -> torch.Tensor:
     """
     _check_last(xi, 6, "xi")
     w, v = xi[..., :3], xi[..., 3:]
-    t, small, th = _angle_split(w, _SERIES_T)
-    s, co = torch.sin(th), torch.cos(th)
-    a = torch.where(small, _series(t, _EXP_A), s / th)
-    b = torch.where(small, _series(t, _EXP_B), (1 - co) / t.clamp_min(_SERIES_T))
-    c = torch.where(small, _series(t, _EXP_C), (th - s) / (th * t.clamp_min(_SERIES_T)))
+    t = (w * w).sum(-1)
+    abc = _coefficients(t, _SERIES_T, _EXP_SERIES, _exp_closed)
+    a, b, c = abc[..., 0], abc[..., 1], abc[..., 2]
     # W^2 = w w^T - t I, so R and p need no matrix products.
     wwT = w[..., :, None] * w[..., None, :]
     eye = torch.eye(3, dtype=xi.dtype, device=xi.device)
@@ -189,11 +219,27 @@ def exp_se3(xi: torch.Tensor) -> torch.Tensor:
     return torch.cat([torch.cat([R, p[..., None]], dim=-1), bottom], dim=-2)
 
 
+def _log_d_closed(th, t):
+    return ((1 - th * torch.sin(th) / (2 * (1 - torch.cos(th)))) / t)[..., None]
+
+
+def _rotation_log_near_pi(R: torch.Tensor, cos_th: torch.Tensor, sin_axis: torch.Tensor) -> torch.Tensor:
+    """Rotation vector for angles near pi, from R + R^T = 2 cos(th) I + 2 (1 - cos th) n n^T."""
+    nnT = (0.5 * (R + R.transpose(-1, -2)) - cos_th[..., None, None] * torch.eye(3, dtype=R.dtype)) \
+        / (1 - cos_th)[..., None, None]
+    k = nnT.diagonal(dim1=-2, dim2=-1).argmax(-1)
+    col = torch.gather(nnT, -1, k[..., None, None].expand(*k.shape, 3, 1))[..., 0]
+    n = col / torch.sqrt(torch.gather(col, -1, k[..., None]).clamp_min(1e-300))
+    n = torch.where((n * sin_axis).sum(-1, keepdim=True) < 0, -n, n)
+    return n * torch.atan2(torch.linalg.vector_norm(sin_axis, dim=-1), cos_th)[..., None]
+
+
 def log_se3(g: torch.Tensor) -> torch.Tensor:
     """Logarithm SE(3) -> se(3), the inverse of :func:`exp_se3` for rotation angles in [0, pi].
 
     (..., 4, 4) -> (..., 6) as ``(w; v)``. The angle comes from atan2 of the antisymmetric and trace
-    parts; near theta = pi the axis is read from the symmetric part of R instead.
+    parts of R; below sin^2 = 0.01 (and theta < pi/2) ``theta / sin(theta) = asin(x)/x`` is a series
+    in x^2 = sin^2, and near theta = pi the axis is read from the symmetric part of R instead.
     """
     _check_pose(g)
     R, p = g[..., :3, :3], g[..., :3, 3]
@@ -201,32 +247,24 @@ def log_se3(g: torch.Tensor) -> torch.Tensor:
     cos_th = 0.5 * (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0)
     s2 = (sin_axis * sin_axis).sum(-1)
     small = s2 < _LOG_SERIES_T
-    near_pi = small & (cos_th < 0)
     near_zero = small & (cos_th >= 0)
-    # Regular branch: w = th / sin(th) * sin_axis, evaluated with a safe sine.
-    sin_th = torch.sqrt(torch.where(small, torch.ones_like(s2), s2))
-    th = torch.atan2(sin_th, cos_th)
-    w_regular = (th / sin_th)[..., None] * sin_axis
-    # Near zero (th < pi/2): th / sin(th) = asin(x) / x with x^2 = s2, a series in s2 (no sqrt).
-    w_zero = _series(torch.where(near_zero, s2, torch.zeros_like(s2)), _ASIN_OVER_X)[..., None] * sin_axis
-    # Near pi: R + R^T = 2 cos(th) I + 2 (1 - cos th) n n^T; take the largest diagonal column.
-    Rs = torch.where(near_pi[..., None, None], R, torch.diag(R.new_tensor([1.0, -1.0, -1.0])))
-    cs = torch.where(near_pi, cos_th, -torch.ones_like(cos_th))
-    nnT = (0.5 * (Rs + Rs.transpose(-1, -2)) - cs[..., None, None] * torch.eye(3, dtype=R.dtype)) / (1 - cs)[..., None, None]
-    k = nnT.diagonal(dim1=-2, dim2=-1).argmax(-1)
-    col = torch.gather(nnT, -1, k[..., None, None].expand(*k.shape, 3, 1))[..., 0]
-    n = col / torch.sqrt(torch.gather(col, -1, k[..., None])).clamp_min(1e-300)
-    sign = torch.where((n * sin_axis).sum(-1, keepdim=True) < 0, -1.0, 1.0)
-    th_pi = torch.atan2(torch.sqrt(torch.where(near_pi, s2, torch.zeros_like(s2))), cs)
-    w_pi = (sign * n) * th_pi[..., None]
-    w = torch.where(near_zero[..., None], w_zero, torch.where(near_pi[..., None], w_pi, w_regular))
+    w = _power_series(torch.where(near_zero, s2, torch.zeros_like(s2)), _ASIN_SERIES) * sin_axis
+    if not bool(near_zero.all()):
+        sin_th = torch.sqrt(torch.where(small, torch.ones_like(s2), s2))
+        w_regular = (torch.atan2(sin_th, cos_th) / sin_th)[..., None] * sin_axis
+        w = torch.where(near_zero[..., None], w, w_regular)
+        near_pi = small & (cos_th < 0)
+        if bool(near_pi.any()):
+            # Evaluate at a harmless rotation elsewhere, so that autograd never meets 0/0 there.
+            Rs = torch.where(near_pi[..., None, None], R, torch.diag(R.new_tensor([1.0, -1.0, -1.0])))
+            cs = torch.where(near_pi, cos_th, -torch.ones_like(cos_th))
+            ss = torch.where(near_pi[..., None], sin_axis, torch.zeros_like(sin_axis))
+            w = torch.where(near_pi[..., None], _rotation_log_near_pi(Rs, cs, ss), w)
     # Translation: v = V^-1 p, V^-1 = I - W/2 + d W^2, d = (1 - th sin th / (2 (1 - cos th))) / th^2.
-    t, small_t, tht = _angle_split(w, _LOG_SERIES_T)
-    d = torch.where(small_t, _series(t, _LOG_D),
-                    (1 - tht * torch.sin(tht) / (2 * (1 - torch.cos(tht)))) / t.clamp_min(_LOG_SERIES_T))
-    W = skew(w)
-    v = p - 0.5 * (W @ p[..., None])[..., 0] + d[..., None] * (W @ (W @ p[..., None]))[..., 0]
-    return torch.cat([w, v], dim=-1)
+    t = (w * w).sum(-1)
+    d = _coefficients(t, _LOG_SERIES_T, _LOG_D_SERIES, _log_d_closed)[..., 0]
+    wxp = torch.linalg.cross(w, p, dim=-1)
+    return torch.cat([w, p - 0.5 * wxp + d[..., None] * torch.linalg.cross(w, wxp, dim=-1)], dim=-1)
 
 
 def dexp(xi: torch.Tensor) -> torch.Tensor:
@@ -237,13 +275,8 @@ def dexp(xi: torch.Tensor) -> torch.Tensor:
     and ``exp(xi)^-1 d/ds exp(xi + s dxi) = hat(T(-xi) dxi)`` (body form).
     """
     _check_last(xi, 6, "xi")
-    t, small, th = _angle_split(xi[..., :3], _SERIES_T)
-    s, c = torch.sin(th), torch.cos(th)
-    tc = t.clamp_min(_SERIES_T)
-    f1 = torch.where(small, _series(t, _T_F1), (4 - 4 * c - th * s) / (2 * tc))
-    f2 = torch.where(small, _series(t, _T_F2), (4 * th - 5 * s + th * c) / (2 * th * tc))
-    f3 = torch.where(small, _series(t, _T_F3), (2 - 2 * c - th * s) / (2 * tc * tc))
-    f4 = torch.where(small, _series(t, _T_F4), (2 * th - 3 * s + th * c) / (2 * th * tc * tc))
+    f = _coefficients((xi[..., :3] ** 2).sum(-1), _SERIES_T, _DEXP_SERIES, _dexp_closed)
+    f1, f2, f3, f4 = f[..., 0], f[..., 1], f[..., 2], f[..., 3]
     A1 = ad(xi)
     A2 = A1 @ A1
     A3 = A2 @ A1
@@ -263,34 +296,29 @@ def ad_apply(xi: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
 
 
 def dexp_apply(xi: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
-    """``dexp(xi) @ Y`` by repeated application of ad_xi: (..., 6), (..., 6, m) -> (..., 6, m)."""
+    """``dexp(xi) @ Y`` by repeated products with ad_xi: (..., 6), (..., 6, m) -> (..., 6, m)."""
     _check_last(xi, 6, "xi")
-    t, small, th = _angle_split(xi[..., :3], _SERIES_T)
-    s, c = torch.sin(th), torch.cos(th)
-    tc = t.clamp_min(_SERIES_T)
-    f = [torch.where(small, _series(t, _T_F1), (4 - 4 * c - th * s) / (2 * tc)),
-         torch.where(small, _series(t, _T_F2), (4 * th - 5 * s + th * c) / (2 * th * tc)),
-         torch.where(small, _series(t, _T_F3), (2 - 2 * c - th * s) / (2 * tc * tc)),
-         torch.where(small, _series(t, _T_F4), (2 * th - 3 * s + th * c) / (2 * th * tc * tc))]
+    f = _coefficients((xi[..., :3] ** 2).sum(-1), _SERIES_T, _DEXP_SERIES, _dexp_closed)[..., None, None]
+    A = ad(xi)
     out, term = Y, Y
-    for fk in f:
-        term = ad_apply(xi, term)
-        out = out + fk[..., None, None] * term
+    for k in range(4):
+        term = A @ term
+        out = out + f[..., k, :, :] * term
     return out
 
 
 def Ad_apply(g: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
-    """``Ad_g @ Y = [R Ya; p x (R Ya) + R Yb]``: (..., 4, 4), (..., 6, m) -> (..., 6, m)."""
-    R, p = g[..., :3, :3], g[..., :3, 3:4]
+    """``Ad_g @ Y = [R Ya; p^ R Ya + R Yb]``: (..., 4, 4), (..., 6, m) -> (..., 6, m)."""
+    R = g[..., :3, :3]
     ra = R @ Y[..., :3, :]
-    return torch.cat([ra, torch.linalg.cross(p.expand_as(ra), ra, dim=-2) + R @ Y[..., 3:, :]], dim=-2)
+    return torch.cat([ra, skew(g[..., :3, 3]) @ ra + R @ Y[..., 3:, :]], dim=-2)
 
 
 def Ad_inv_apply(g: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
-    """``Ad_{g^-1} @ Y = [R^T Ya; R^T (Yb - p x Ya)]``: (..., 4, 4), (..., 6, m) -> (..., 6, m)."""
-    Rt, p = g[..., :3, :3].transpose(-1, -2), g[..., :3, 3:4]
+    """``Ad_{g^-1} @ Y = [R^T Ya; R^T (Yb - p^ Ya)]``: (..., 4, 4), (..., 6, m) -> (..., 6, m)."""
+    Rt = g[..., :3, :3].transpose(-1, -2)
     ya = Y[..., :3, :]
-    return torch.cat([Rt @ ya, Rt @ (Y[..., 3:, :] - torch.linalg.cross(p.expand_as(ya), ya, dim=-2))], dim=-2)
+    return torch.cat([Rt @ ya, Rt @ (Y[..., 3:, :] - skew(g[..., :3, 3]) @ ya)], dim=-2)
 
 
 def rotation_y(angle: float, dtype=_F64) -> torch.Tensor:

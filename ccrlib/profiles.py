@@ -29,22 +29,30 @@ class Profile:
     """Sizes and switches of one study profile.
 
     :ivar name: profile name, ``"full"`` or ``"smoke"``.
-    :ivar discretization_orders: strain-basis orders swept in the convergence study
-        (notebook 01).
+    :ivar discretization_orders: arm strain-basis orders swept in the convergence study
+        (notebook 01); the object's order is one less.
+    :ivar benchmark_repeats: repeats of the single-input timings (notebook 01).
+    :ivar benchmark_batch: grid points per input of the batched timing (``n**4`` inputs).
     """
 
     name: str
     discretization_orders: tuple[int, ...]
+    benchmark_repeats: int
+    benchmark_batch: int
 
 
 _PROFILES: dict[str, Profile] = {
     "full": Profile(
         name="full",
         discretization_orders=(1, 2, 3, 4, 5),
+        benchmark_repeats=200,
+        benchmark_batch=11,
     ),
     "smoke": Profile(
         name="smoke",
         discretization_orders=(1, 2, 3),
+        benchmark_repeats=20,
+        benchmark_batch=6,
     ),
 }
 

@@ -146,16 +146,16 @@ class RodStack:
         self.xi_star = torch.tensor(REFERENCE_STRAIN, dtype=_F64)
         self.sigma = torch.tensor([s.stiffness_density for s in sections], dtype=_F64)   # (R, 6)
         self.rho_area = torch.tensor([s.density * s.area for s in sections], dtype=_F64)  # (R,)
-        # Flattened bases, so that strains are one batched product per rod: xi = q_loc @ flat[r].
-        self._phi_z_flat = phi_z.permute(0, 4, 1, 2, 3).reshape(self.R, self.m, -1)
-        self._phi_s_flat = phi_s.permute(0, 3, 1, 2).reshape(self.R, self.m, -1)
+        # Block-diagonal flattened bases, so that strains are one matrix product for all rods.
+        self._phi_z_flat = torch.block_diag(*phi_z.permute(0, 4, 1, 2, 3).reshape(self.R, self.m, -1))
+        self._phi_s_flat = torch.block_diag(*phi_s.permute(0, 3, 1, 2).reshape(self.R, self.m, -1))
         # Z = dOmega/dq is affine in q: Z = Z0 + sum_j q_j Z1_j (ad is bilinear), precomputed.
         p1, p2 = phi_z[:, :, 0], phi_z[:, :, 1]                          # (R, K, 6, m)
         ch2 = (self._magnus_c * h * h)[..., None, None]
         xs = self.xi_star.expand(self.R, self.K, 6)
         self._z0 = 0.5 * h[..., None, None] * (p1 + p2) + ch2 * (ad(xs) @ (p2 - p1))
         z1 = torch.stack([ch2 * (ad(p1[..., j]) @ p2 - ad(p2[..., j]) @ p1) for j in range(self.m)], 1)
-        self._z1_flat = z1.reshape(self.R, self.m, -1)                    # (R, m, K*6*m)
+        self._z1_flat = torch.block_diag(*z1.reshape(self.R, self.m, -1))  # (R*m, R*K*6*m)
 
     # -- stations -------------------------------------------------------------------------------
     def station(self, r: int, xbar: float) -> int:
@@ -173,7 +173,7 @@ class RodStack:
     # -- strains and kinematics -----------------------------------------------------------------
     def strains(self, q_loc: torch.Tensor) -> torch.Tensor:
         """Strain twists xi = B_xi q + xi* at the stations (eq. 3). (..., R, m) -> (..., R, S, 6)."""
-        xi = torch.einsum("...rm,rmx->...rx", q_loc, self._phi_s_flat)
+        xi = q_loc.reshape(*q_loc.shape[:-2], -1) @ self._phi_s_flat
         return xi.reshape(*q_loc.shape[:-1], self.S, 6) + self.xi_star
 
     def magnus(self, q_loc: torch.Tensor, jacobian: bool = True):
@@ -182,15 +182,14 @@ class RodStack:
         ``Omega = h/2 (xi1 + xi2) + sqrt(3) h^2 / 12 ad_xi1 xi2`` with xi at the two Gauss points of the
         step; ``Z = dOmega/dq``. Returns Omega (..., R, K, 6) and Z (..., R, K, 6, m) (or None).
         """
-        xi = torch.einsum("...rm,rmx->...rx", q_loc, self._phi_z_flat)
-        xi = xi.reshape(*q_loc.shape[:-1], self.K, 2, 6) + self.xi_star
+        q_flat = q_loc.reshape(*q_loc.shape[:-2], -1)
+        xi = (q_flat @ self._phi_z_flat).reshape(*q_loc.shape[:-1], self.K, 2, 6) + self.xi_star
         xi1, xi2 = xi[..., 0, :], xi[..., 1, :]
         h = self.h[..., None]
         omega = 0.5 * h * (xi1 + xi2) + (self._magnus_c * h * h) * ad_apply(xi1, xi2[..., None])[..., 0]
         if not jacobian:
             return omega, None
-        Z = self._z0 + torch.einsum("...rj,rjx->...rx", q_loc, self._z1_flat).reshape(
-            *q_loc.shape[:-1], self.K, 6, self.m)
+        Z = self._z0 + (q_flat @ self._z1_flat).reshape(*q_loc.shape[:-1], self.K, 6, self.m)
         return omega, Z
 
     def poses_and_increments(self, q_loc: torch.Tensor, jacobian: bool = True):
