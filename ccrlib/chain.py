@@ -33,9 +33,14 @@ MARKER_NAMES = tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, 5))
 class ChainState:
     """Everything the statics needs at one q (batched): poses, Jacobian increments, closure."""
 
+    @property
+    def g(self) -> torch.Tensor:
+        """World poses of every station, (..., 3, S, 4, 4)."""
+        return self.bases[..., None, :, :] @ self.g_rel
+
     q: torch.Tensor           # (..., n)
     q_loc: torch.Tensor       # (..., 3, m) each rod's own coordinates, zero padded
-    g: torch.Tensor           # (..., 3, S, 4, 4) world poses of the stations
+    bases: torch.Tensor       # (..., 3, 4, 4) world poses of the rods' bases (the object's: free joint)
     g_rel: torch.Tensor       # (..., 3, S, 4, 4) poses relative to each rod's base
     Y: torch.Tensor | None    # (..., 3, K, 6, m) base-frame Jacobian increments of each step
     T_pose: torch.Tensor | None  # (..., 6, 6) body Jacobian of the object's base w.r.t. q_pose
@@ -101,6 +106,7 @@ class ClosedChainModel:
         self.marker_names = MARKER_NAMES
         self._marker_idx = [self.stack.station(ARM1, x) for x in marker_xbar]
         self._tip = [self.stack.tip(r) for r in range(3)]
+        self._rods = [ARM1, ARM2, OBJ]
 
     def __repr__(self) -> str:
         p = self.params
@@ -135,30 +141,26 @@ class ClosedChainModel:
 
     def _state(self, q: torch.Tensor, jacobian: bool = True) -> ChainState:
         q_loc = self.local_coordinates(q)
-        g_rel, Y = self.stack.poses_and_increments(q_loc, jacobian)
-        q_pose = q[..., self.slices["pose"]]
-        g_obj0 = exp_se3(q_pose)
-        g = torch.cat([self.arm_bases[:, None] @ g_rel[..., :2, :, :, :],
-                       (g_obj0[..., None, :, :] @ g_rel[..., 2, :, :, :])[..., None, :, :, :]], dim=-4)
+        g_rel, Y, g_obj0, T_pose = self.stack.poses_and_increments(q_loc, jacobian, q[..., self.slices["pose"]])
+        lead = q.shape[:-1]
+        bases = torch.cat([self.arm_bases.expand(*lead, 2, 4, 4), g_obj0[..., None, :, :]], dim=-3)
+        tips_rel = g_rel[..., self._rods, self._tip, :, :]                     # (..., 3, 4, 4)
+        tips = bases @ tips_rel
         # Connection 1: A = CR1 tip, B = object base. Connection 2: A = CR2 tip R_y(pi), B = object tip.
-        tips = g[..., self._tip, :, :].diagonal(dim1=-4, dim2=-3).permute(*range(q.ndim - 1), -1, -3, -2)
         gA = torch.stack([tips[..., ARM1, :, :], tips[..., ARM2, :, :] @ self.connection_offset], dim=-3)
         gB = torch.stack([g_obj0, tips[..., OBJ, :, :]], dim=-3)
         gBA = inv_se3(gB) @ gA
-        e = log_se3(gBA).reshape(*q.shape[:-1], 12)
+        e = log_se3(gBA).reshape(*lead, 12)
         if not jacobian:
-            return ChainState(q, q_loc, g, g_rel, None, None, e, None)
-        T_pose = dexp(-q_pose)
-        # Body Jacobians of the rod tips w.r.t. their own coordinates: Ad_{g_tip}^-1 sum_k Y_k.
-        J_tip = Ad_inv_apply(g_rel[..., self._tip, :, :].diagonal(dim1=-4, dim2=-3).permute(
-            *range(q.ndim - 1), -1, -3, -2), Y.sum(-3))                            # (..., 3, 6, m)
-        JA1 = J_tip[..., ARM1, :, :] @ self._sel[ARM1]
-        JA2 = self._ad_inv_offset @ (J_tip[..., ARM2, :, :] @ self._sel[ARM2])
+            return ChainState(q, q_loc, bases, g_rel, None, None, e, None)
+        # Body Jacobians of the rod tips w.r.t. their own coordinates, Ad_{g_tip}^-1 sum_k Y_k,
+        # placed in the columns of q; the object's also moves with its free joint.
+        J_tip = Ad_inv_apply(tips_rel, Y.sum(-3)) @ self._sel                   # (..., 3, 6, n)
         JB1 = T_pose @ self._sel_pose
-        JB2 = J_tip[..., OBJ, :, :] @ self._sel[OBJ] + Ad_inv(g_rel[..., OBJ, self._tip[OBJ], :, :]) @ JB1
-        JA, JB = torch.stack([JA1, JA2], dim=-3), torch.stack([JB1, JB2], dim=-3)
-        A = (Ad(gBA) @ JA - JB).reshape(*q.shape[:-1], 12, self.n)
-        return ChainState(q, q_loc, g, g_rel, Y, T_pose, e, A)
+        JA = torch.stack([J_tip[..., ARM1, :, :], self._ad_inv_offset @ J_tip[..., ARM2, :, :]], dim=-3)
+        JB = torch.stack([JB1, J_tip[..., OBJ, :, :] + Ad_inv(tips_rel[..., OBJ, :, :]) @ JB1], dim=-3)
+        A = (Ad(gBA) @ JA - JB).reshape(*lead, 12, self.n)
+        return ChainState(q, q_loc, bases, g_rel, Y, T_pose, e, A)
 
     def jacobian_at(self, st: ChainState, rod: int, station: int) -> torch.Tensor:
         """Body Jacobian of one station of one rod w.r.t. all of q (eq. 5). Returns (..., 6, n)."""
@@ -190,9 +192,7 @@ class ClosedChainModel:
     # -- statics --------------------------------------------------------------------------------
     def gravity_force(self, st: ChainState) -> torch.Tensor:
         """Generalised gravity F_g(q) = int J^T M Ad_g^-1 G dX (eq. 9). Returns (..., n)."""
-        R0 = torch.cat([self.arm_bases[:, :3, :3].expand(*st.q.shape[:-1], 2, 3, 3),
-                        st.g[..., OBJ:, 0, :3, :3]], dim=-3)                    # base rotations
-        grav_base = (R0.transpose(-1, -2) @ self.gravity_vector)                  # (..., 3, 3)
+        grav_base = st.bases[..., :3, :3].transpose(-1, -2) @ self.gravity_vector   # (..., 3, 3)
         f_loc = self.stack.gravity_local(st.g_rel, st.Y, grav_base)
         F = f_loc.reshape(*f_loc.shape[:-2], -1) @ self._scatter
         # The free joint carries the object's whole weight: the wrench about the object's base,

@@ -20,7 +20,7 @@ import torch
 
 __all__ = [
     "skew", "unskew", "hat", "vee", "ad", "coad", "Ad", "Ad_inv", "coAd", "inv_se3",
-    "exp_se3", "log_se3", "dexp", "ad_apply", "dexp_apply", "Ad_apply", "Ad_inv_apply", "rotation_y",
+    "exp_se3", "log_se3", "dexp", "ad_apply", "dexp_coefficients", "dexp_apply", "Ad_apply", "Ad_inv_apply", "rotation_y",
 ]
 
 _F64 = torch.float64
@@ -59,11 +59,10 @@ def _series_matrix(*series: tuple[float, ...]) -> torch.Tensor:
 def _power_series(t: torch.Tensor, series: torch.Tensor) -> torch.Tensor:
     """sum_i series[i, j] t^i for each function j: (...,) -> (..., k).
 
-    The powers 0 and 1 are written out, so that first and second derivatives at t = 0 are finite.
+    The powers are built by repeated products, so that derivatives at t = 0 are finite.
     """
     t1 = t[..., None]
-    powers = torch.cat([torch.ones_like(t1), t1,
-                        t1 ** torch.arange(2, series.shape[0], dtype=t.dtype, device=t.device)], dim=-1)
+    powers = torch.cat([torch.ones_like(t1), t1.expand(*t.shape, series.shape[0] - 1).cumprod(-1)], dim=-1)
     return powers @ series.to(t)
 
 
@@ -110,6 +109,12 @@ def _skew_entries(row0: int, col0: int, k0: int):
 
 
 _EXP_SERIES = _series_matrix(_EXP_A, _EXP_B, _EXP_C)
+_EYE3 = torch.eye(3, dtype=_F64)
+_BOTTOM = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=_F64)
+# [a, b, c, a t, b t, c t] -> coefficients of (I, W, w w^T) in R (first three) and V (last three).
+_EXP_COEF_MAP = torch.tensor([[0, 1, 0, 0, 0, 0], [0, 0, 1, 0, 1, 0], [0, 0, 0, 0, 0, 1],
+                              [0, 0, 0, 0, 0, 0], [-1, 0, 0, 0, 0, 0], [0, 0, 0, -1, 0, 0]], dtype=_F64)
+_EXP_ONE = torch.tensor([1.0, 0, 0, 1.0, 0, 0], dtype=_F64)
 _DEXP_SERIES = _series_matrix(_T_F1, _T_F2, _T_F3, _T_F4)
 _LOG_D_SERIES = _series_matrix(_LOG_D)
 _ASIN_SERIES = _series_matrix(_ASIN_OVER_X)
@@ -205,18 +210,16 @@ def exp_se3(xi: torch.Tensor) -> torch.Tensor:
     a = sin(th)/th, b = (1 - cos th)/th^2, c = (th - sin th)/th^3.
     """
     _check_last(xi, 6, "xi")
-    w, v = xi[..., :3], xi[..., 3:]
+    w = xi[..., :3]
     t = (w * w).sum(-1)
-    abc = _coefficients(t, _SERIES_T, _EXP_SERIES, _exp_closed)
-    a, b, c = abc[..., 0], abc[..., 1], abc[..., 2]
-    # W^2 = w w^T - t I, so R and p need no matrix products.
-    wwT = w[..., :, None] * w[..., None, :]
-    eye = torch.eye(3, dtype=xi.dtype, device=xi.device)
-    R = (1 - b * t)[..., None, None] * eye + a[..., None, None] * skew(w) + b[..., None, None] * wwT
-    wxv = torch.linalg.cross(w, v, dim=-1)
-    p = v + b[..., None] * wxv + c[..., None] * torch.linalg.cross(w, wxv, dim=-1)
-    bottom = xi.new_tensor([[0.0, 0.0, 0.0, 1.0]]).expand(*xi.shape[:-1], 1, 4)
-    return torch.cat([torch.cat([R, p[..., None]], dim=-1), bottom], dim=-2)
+    abc = _coefficients(t, _SERIES_T, _EXP_SERIES, _exp_closed)                      # (..., 3)
+    # R = (1 - b t) I + a W + b w w^T and V = (1 - c t) I + b W + c w w^T, since W^2 = w w^T - t I:
+    # both as one product of their coefficients with the basis [I, W, w w^T].
+    coef = (torch.cat([abc, abc * t[..., None]], dim=-1) @ _EXP_COEF_MAP + _EXP_ONE).reshape(*t.shape, 2, 3)
+    basis = torch.stack([_EYE3.expand(*t.shape, 3, 3), skew(w), w[..., :, None] * w[..., None, :]], dim=-3)
+    RV = (coef @ basis.reshape(*t.shape, 3, 9)).reshape(*t.shape, 2, 3, 3)
+    Rp = torch.cat([RV[..., 0, :, :], RV[..., 1, :, :] @ xi[..., 3:, None]], dim=-1)
+    return torch.cat([Rp, _BOTTOM.expand(*t.shape, 1, 4)], dim=-2)
 
 
 def _log_d_closed(th, t):
@@ -295,10 +298,18 @@ def ad_apply(xi: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
     return torch.cat([wa, lin], dim=-2)
 
 
-def dexp_apply(xi: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
-    """``dexp(xi) @ Y`` by repeated products with ad_xi: (..., 6), (..., 6, m) -> (..., 6, m)."""
+def dexp_coefficients(xi: torch.Tensor) -> torch.Tensor:
+    """(f1, f2, f3, f4) of ``dexp(xi) = I + f1 ad + f2 ad^2 + f3 ad^3 + f4 ad^4``. (..., 6) -> (..., 4)."""
+    return _coefficients((xi[..., :3] ** 2).sum(-1), _SERIES_T, _DEXP_SERIES, _dexp_closed)
+
+
+def dexp_apply(xi: torch.Tensor, Y: torch.Tensor, coefficients: torch.Tensor | None = None) -> torch.Tensor:
+    """``dexp(xi) @ Y`` by repeated products with ad_xi: (..., 6), (..., 6, m) -> (..., 6, m).
+
+    ``coefficients`` may pass precomputed :func:`dexp_coefficients` of xi.
+    """
     _check_last(xi, 6, "xi")
-    f = _coefficients((xi[..., :3] ** 2).sum(-1), _SERIES_T, _DEXP_SERIES, _dexp_closed)[..., None, None]
+    f = (dexp_coefficients(xi) if coefficients is None else coefficients)[..., None, None]
     A = ad(xi)
     out, term = Y, Y
     for k in range(4):

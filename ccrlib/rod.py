@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from .bases import StrainBasis
-from .lie import Ad_apply, Ad_inv_apply, ad, ad_apply, dexp_apply, exp_se3, skew
+from .lie import Ad_apply, Ad_inv_apply, ad, ad_apply, dexp_apply, dexp_coefficients, exp_se3, skew
 
 __all__ = ["RodSection", "quadrature_grid", "RodStack", "OpenRod", "REFERENCE_STRAIN"]
 
@@ -38,9 +38,11 @@ class RodSection:
     density: float
 
     def __post_init__(self):
-        for name in ("length", "diameter", "youngs_modulus", "density"):
+        for name in ("length", "diameter", "youngs_modulus"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {getattr(self, name)}")
+        if not (math.isfinite(self.density) and self.density >= 0):
+            raise ValueError(f"density must be a finite number >= 0, got {self.density}")
         if not -1.0 < self.poisson_ratio < 0.5:
             raise ValueError(f"poisson_ratio must lie in (-1, 0.5), got {self.poisson_ratio}")
 
@@ -192,25 +194,45 @@ class RodStack:
         Z = self._z0 + (q_flat @ self._z1_flat).reshape(*q_loc.shape[:-1], self.K, 6, self.m)
         return omega, Z
 
-    def poses_and_increments(self, q_loc: torch.Tensor, jacobian: bool = True):
+    def poses_and_increments(self, q_loc: torch.Tensor, jacobian: bool = True, base_twist=None):
         """Local poses at the stations and each step's contribution to the Jacobian.
 
         ``g_{s+1} = g_s exp(Omega_s)`` from ``g_0 = I``. The step increments, in the base frame, are
         ``Y_k = Ad_{g_k} T(Omega_k) Z_k`` (T the spatial-form dexp, so the perturbation enters at
-        g_k), so that the base-frame Jacobian of station s is
-        ``sum_{k<s} Y_k`` and its body Jacobian ``Ad_{g_s}^-1 sum_{k<s} Y_k`` (eq. 5: J(X) =
-        Ad_{g(X)}^-1 int_0^X Ad_g B_xi ds, integrated step by step with the Magnus increments).
-        Returns g (..., R, S, 4, 4) and Y (..., R, K, 6, m) (or None).
+        g_k), so that the base-frame Jacobian of station s is ``sum_{k<s} Y_k`` and its body
+        Jacobian ``Ad_{g_s}^-1 sum_{k<s} Y_k`` (eq. 5: J(X) = Ad_{g(X)}^-1 int_0^X Ad_g B_xi ds,
+        integrated step by step with the Magnus increments).
+
+        ``base_twist`` (..., 6), optional: the exponential coordinates of a free joint (the object's),
+        exponentiated in the same call (one batched exp instead of two). Returns g (..., R, S, 4, 4),
+        Y (..., R, K, 6, m) (or None), and with a base twist also exp(base_twist) (..., 4, 4) and the
+        free joint's body Jacobian dexp(-base_twist) (..., 6, 6) (or None).
         """
         omega, Z = self.magnus(q_loc, jacobian)
-        E = exp_se3(omega)
-        g = [torch.eye(4, dtype=_F64).expand(*E.shape[:-4], self.R, 4, 4)]
+        lead = omega.shape[:-3]
+        if base_twist is None:
+            E = exp_se3(omega)
+        else:
+            twists = torch.cat([omega.reshape(*lead, -1, 6), base_twist[..., None, :]], dim=-2)
+            E_all = exp_se3(twists)
+            E, E_base = E_all[..., :-1, :, :].reshape(*omega.shape[:-1], 4, 4), E_all[..., -1, :, :]
+        g = [torch.eye(4, dtype=_F64).expand(*lead, self.R, 4, 4)]
         for k in range(self.K):
             g.append(g[-1] @ E[..., k, :, :])
         g = torch.stack(g, dim=-3)
-        if not jacobian:
-            return g, None
-        return g, Ad_apply(g[..., :-1, :, :], dexp_apply(omega, Z))
+        Y = T_base = None
+        if jacobian:
+            if base_twist is None:
+                Y = Ad_apply(g[..., :-1, :, :], dexp_apply(omega, Z))
+            else:
+                twists = torch.cat([omega.reshape(*lead, -1, 6), -base_twist[..., None, :]], dim=-2)
+                f = dexp_coefficients(twists)
+                Y = Ad_apply(g[..., :-1, :, :], dexp_apply(omega, Z, f[..., :-1, :].reshape(*omega.shape[:-1], 4)))
+                eye = torch.eye(6, dtype=_F64).expand(*lead, 6, 6)
+                T_base = dexp_apply(-base_twist, eye, f[..., -1, :])
+        if base_twist is None:
+            return g, Y
+        return g, Y, E_base, T_base
 
     def kinematics(self, q_loc: torch.Tensor, jacobian: bool = True):
         """Local poses and geometric (body) Jacobians at every station (eqs. 4-5).
