@@ -33,12 +33,19 @@ class Profile:
         (notebook 01); the object's order is one less.
     :ivar benchmark_repeats: repeats of the single-input timings (notebook 01).
     :ivar benchmark_batch: grid points per input of the batched timing (``n**4`` inputs).
+    :ivar dataset_levels: input values of the simulated grids [N] (notebook 02); the full
+        profile uses the paper's {-5, ..., 5}.
+    :ivar solver_benchmark_inputs: how many of the 30 benchmark configurations notebook 02 times.
+    :ivar solver_benchmark_repeats: repeats of each single-solve timing (notebook 02).
     """
 
     name: str
     discretization_orders: tuple[int, ...]
     benchmark_repeats: int
     benchmark_batch: int
+    dataset_levels: tuple[float, ...]
+    solver_benchmark_inputs: int
+    solver_benchmark_repeats: int
 
 
 _PROFILES: dict[str, Profile] = {
@@ -47,12 +54,18 @@ _PROFILES: dict[str, Profile] = {
         discretization_orders=(1, 2, 3, 4, 5),
         benchmark_repeats=200,
         benchmark_batch=11,
+        dataset_levels=tuple(float(v) for v in range(-5, 6)),
+        solver_benchmark_inputs=30,
+        solver_benchmark_repeats=5,
     ),
     "smoke": Profile(
         name="smoke",
         discretization_orders=(1, 2, 3),
         benchmark_repeats=20,
         benchmark_batch=6,
+        dataset_levels=(-5.0, -2.5, 0.0, 2.5, 5.0),
+        solver_benchmark_inputs=3,
+        solver_benchmark_repeats=1,
     ),
 }
 

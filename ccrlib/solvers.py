@@ -15,7 +15,8 @@ import torch
 
 from .lie import log_se3
 
-__all__ = ["EquilibriumSolution", "arch_guess", "solve_equilibrium", "newton_batched"]
+__all__ = ["EquilibriumSolution", "arch_guess", "solve_equilibrium", "newton_batched", "kkt_jacobian",
+           "reference_equilibrium", "solve_lm_baseline", "BaselineResult"]
 
 _F64 = torch.float64
 
@@ -25,7 +26,8 @@ class EquilibriumSolution:
     """Result of :func:`solve_equilibrium`, one entry per input (leading dims of u).
 
     Attributes: q (..., n) coordinates; lam (..., n_c) reaction wrenches; converged (...) bool;
-    E_phys_norm, e_norm (...) the residual norms of eq. (18) at q; iterations (...) Newton steps used.
+    E_phys_norm, e_norm (...) the residual norms of eq. (18) at q; iterations (...) Newton steps used;
+    u (..., 4) the inputs [N].
     """
 
     q: torch.Tensor
@@ -34,6 +36,7 @@ class EquilibriumSolution:
     E_phys_norm: torch.Tensor
     e_norm: torch.Tensor
     iterations: torch.Tensor
+    u: torch.Tensor | None = None
 
 
 def _arch_angles(L: float, L_o: float, span: float) -> tuple[float, float]:
@@ -123,44 +126,283 @@ def newton_batched(fun, x0: torch.Tensor, tol: float = 1e-12, max_iter: int = 50
     return x, norm, iters
 
 
-def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50) -> EquilibriumSolution:
-    """Equilibrium configurations for tendon inputs u, by damped Newton on the KKT system.
+def kkt_jacobian(model, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor, chunk: int = 512) -> torch.Tensor:
+    """Exact Jacobian of the KKT residual w.r.t. x = [q; lambda], by reverse-mode autograd.
+
+    q (B, n), lam (B, n_c), u (B, 4) -> (B, n + n_c, n + n_c); in chunks of ``chunk`` samples.
+    """
+    n, N = model.n, model.n + model.n_c
+    out = []
+    for i in range(0, len(q), chunk):
+        x = torch.cat([q[i:i + chunk], lam[i:i + chunk]], dim=-1).detach().requires_grad_(True)
+        with torch.enable_grad():
+            F = model._kkt_residual(x[:, :n], x[:, n:], u[i:i + chunk])
+            eye = torch.eye(N, dtype=_F64)[:, None, :].expand(N, len(x), N)
+            (J,) = torch.autograd.grad(F, x, eye, is_grads_batched=True)
+        out.append(J.permute(1, 0, 2))
+    return torch.cat(out)
+
+
+@dataclass
+class _Reference:
+    """The zero-input equilibrium of a model and its KKT Jacobian: the origin of the continuation."""
+
+    x: torch.Tensor          # (n + n_c,)
+    jacobian: torch.Tensor   # (n + n_c, n + n_c)
+    lu: tuple
+
+
+_REFERENCES: dict = {}
+
+
+def reference_equilibrium(model) -> _Reference:
+    """The model's zero-input equilibrium (from the arch) and its exact KKT Jacobian, cached per model."""
+    key = model.params
+    if key not in _REFERENCES:
+        u0 = torch.zeros(1, 4, dtype=_F64)
+        q, lam, _, _ = _newton_exact(model, arch_guess(model)[None], None, u0, 1e-13, 50)
+        E = model._residual(q, u0)
+        if not bool((E.abs().max() < 1e-9)):
+            raise RuntimeError("the zero-input equilibrium did not converge from the arch guess")
+        J = kkt_jacobian(model, q, lam, u0)[0]
+        _REFERENCES[key] = _Reference(torch.cat([q[0], lam[0]]), J, torch.linalg.lu_factor(J))
+    return _REFERENCES[key]
+
+
+def _tension_force(model, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """B_q(q) u, the tendons' generalised force (the part of the KKT residual that u drives)."""
+    return model._actuation_force(q, u)
+
+
+def _least_squares_multipliers(model, q, u):
+    st = model._state(q)
+    f = model._generalized_force(st, u)
+    return -torch.linalg.solve(st.A @ st.A.transpose(-1, -2), (st.A @ f[..., None]))[..., 0]
+
+
+def _newton_exact(model, q0, lam0, u, tol, max_iter):
+    """Damped Newton with exact (autograd) Jacobians on the KKT system; batched. Returns q, lam, ||F||, iters."""
+    n = model.n
+    with torch.no_grad():
+        lam0 = _least_squares_multipliers(model, q0, u) if lam0 is None else lam0
+
+    def kkt(x, idx):
+        return model._kkt_residual(x[:, :n], x[:, n:], u[idx])
+
+    x, norm, iters = newton_batched(kkt, torch.cat([q0, lam0], dim=-1), tol, max_iter)
+    return x[:, :n], x[:, n:], norm, iters
+
+
+def _chord(model, x, u, lu, tol, max_iter, progress=None):
+    """Simplified Newton: x <- x - J0^-1 F(x) with one exact Jacobian J0 (LU ``lu``) for all samples.
+
+    The fixed point is the exact KKT solution; J0 only sets the contraction rate. A sample leaves
+    when ||F|| <= tol, or is flagged slow when an iteration reduces ||F|| by less than half.
+    Returns x, ||F||, iterations, slow (bool).
+    """
+    n = model.n
+    B = len(x)
+    iters = torch.zeros(B, dtype=torch.long)
+    slow = torch.zeros(B, dtype=torch.bool)
+    with torch.no_grad():
+        F = model._kkt_residual(x[:, :n], x[:, n:], u)
+        norm = torch.linalg.vector_norm(F, dim=-1)
+        for _ in range(max_iter):
+            active = (norm > tol) & ~slow
+            if not active.any():
+                break
+            idx = active.nonzero()[:, 0]
+            dx = torch.linalg.lu_solve(*lu, F[idx].T).T
+            xn = x[idx] - dx
+            Fn = model._kkt_residual(xn[:, :n], xn[:, n:], u[idx])
+            nn = torch.linalg.vector_norm(Fn, dim=-1)
+            ok = torch.isfinite(nn) & (nn < 0.5 * norm[idx])
+            take = idx[ok]
+            x[take], F[take], norm[take] = xn[ok], Fn[ok], nn[ok]
+            iters[take] += 1
+            slow[idx[~ok]] = True
+            if progress is not None:
+                progress.update(0)
+    return x, norm, iters, slow
+
+
+def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50, progress: bool = False,
+                      warn: bool = True) -> EquilibriumSolution:
+    """Equilibrium configurations for tendon inputs u, batched: Newton on the KKT system.
 
     Args:
         model: a :class:`~ccrlib.chain.ClosedChainModel`.
         u: inputs (..., 4) [N].
-        q0: initial guesses (..., n) or (n,); default the arch of :func:`arch_guess`.
+        q0: initial guesses (..., n) or (n,), or an :class:`EquilibriumSolution` to warm-start from
+            (a first-order step from its q, lambda and u). Default: continuation from the model's
+            zero-input equilibrium.
         tol: acceptance threshold on both ||E_phys|| and ||e|| (eq. 18).
-        max_iter: Newton iteration budget.
+        max_iter: iteration budget of each stage.
+        progress: show a progress bar.
+        warn: warn when samples do not converge.
 
-    Returns an :class:`EquilibriumSolution`; samples that did not reach ``tol`` have
-    ``converged = False``, and a warning says how many.
+    Without q0, every input starts from the first-order (implicit-function) prediction
+    ``x(u) = x_0 + J_0^-1 [B_q u; 0]`` around the zero-input equilibrium x_0 (exact KKT Jacobian J_0,
+    computed once per model and cached). Every start is refined by simplified-Newton steps with
+    J_0, which converge to the exact solution because the response to the tendons is nearly
+    linear. Samples that contract slowly get damped Newton with their own exact (autograd)
+    Jacobians; samples that still fail are retried from the arch and from the nearest converged
+    input's solution.
+    A sample counts as converged only when both residual norms at the returned q are below tol.
     """
+    from tqdm.auto import tqdm
+
     u = model._as_u(u)
     batch = u.shape[:-1]
-    q0 = arch_guess(model) if q0 is None else model._as_q(q0)
     n, nc = model.n, model.n_c
     u_flat = u.reshape(-1, 4)
-    q_flat = q0.expand(*batch, n).reshape(-1, n)
-    # Least-squares multipliers at the guess: A^T lam ~ -(B u + F_g - K q).
-    with torch.no_grad():
-        st = model._state(q_flat)
-        f = model._generalized_force(st, u_flat)
-        lam0 = -torch.linalg.solve(st.A @ st.A.transpose(-1, -2), (st.A @ f[..., None]))[..., 0]
+    B = len(u_flat)
+    iters = torch.zeros(B, dtype=torch.long)
+    bar = tqdm(total=4, desc="equilibria", disable=not progress, leave=False)
+    newton_tol = 0.1 * tol      # on the KKT norm, which bounds both ||E_phys|| and ||e||
+    ref = reference_equilibrium(model)
 
-    def kkt(x, idx):
-        return model._kkt_residual(x[:, :n], x[:, n:], u_flat[idx])
+    def predict(x_from, u_from):
+        # First-order (implicit-function) step from an equilibrium x_from at u_from to u_flat:
+        # J dx = [B_q (u - u_from); 0], with the reference Jacobian J_0.
+        with torch.no_grad():
+            q_from = x_from[..., :n].expand(B, n)
+            rhs = torch.cat([_tension_force(model, q_from, u_flat) - _tension_force(model, q_from, u_from),
+                             torch.zeros(B, nc, dtype=_F64)], dim=-1)
+            return x_from + torch.linalg.lu_solve(*ref.lu, rhs.T).T
 
-    x, _, iters = newton_batched(kkt, torch.cat([q_flat, lam0], dim=-1), 1e-3 * tol, max_iter)
-    q, lam = x[:, :n], x[:, n:]
+    if q0 is None:
+        x = predict(ref.x, torch.zeros(B, 4, dtype=_F64))
+    elif isinstance(q0, EquilibriumSolution):
+        x_from = torch.cat([q0.q.expand(*batch, n).reshape(-1, n), q0.lam.expand(*batch, nc).reshape(-1, nc)], -1)
+        x = x_from.clone() if q0.u is None else predict(x_from, q0.u.expand(*batch, 4).reshape(-1, 4))
+    else:
+        q_start = model._as_q(q0).expand(*batch, n).reshape(-1, n)
+        with torch.no_grad():
+            x = torch.cat([q_start, _least_squares_multipliers(model, q_start, u_flat)], dim=-1).clone()
+    bar.set_postfix_str("simplified Newton")
+    x, norm, iters, slow = _chord(model, x, u_flat, ref.lu, newton_tol, max_iter)
+    redo = norm > newton_tol
+    bar.update(1)
+    bar.set_postfix_str("Newton")
+    if redo.any():
+        idx = redo.nonzero()[:, 0]
+        q, lam, _, it = _newton_exact(model, x[idx, :n], x[idx, n:], u_flat[idx], newton_tol, max_iter)
+        x[idx] = torch.cat([q, lam], dim=-1)
+        iters[idx] += it
+    bar.update(1)
+
+    def check(x):
+        with torch.no_grad():
+            E = model._residual(x[:, :n], u_flat)
+        return torch.linalg.vector_norm(E[:, :n], dim=-1), torch.linalg.vector_norm(E[:, n:], dim=-1)
+
+    Ep, en = check(x)
+    converged = (Ep < tol) & (en < tol)
+    # Retries: from the arch, then from the solution of the nearest converged input.
+    for attempt in ("arch", "neighbour"):
+        bad = ~converged
+        if not bad.any() or (attempt == "neighbour" and not converged.any()):
+            continue
+        bar.set_postfix_str(f"retry from {attempt}")
+        idx = bad.nonzero()[:, 0]
+        if attempt == "arch":
+            q_start = arch_guess(model).expand(len(idx), n)
+        else:
+            good = converged.nonzero()[:, 0]
+            nearest = good[torch.cdist(u_flat[idx], u_flat[good]).argmin(dim=1)]
+            q_start = x[nearest, :n]
+        q, lam, _, it = _newton_exact(model, q_start, None, u_flat[idx], newton_tol, max_iter)
+        xi = torch.cat([q, lam], dim=-1)
+        Ep_i, en_i = check_subset(model, xi, u_flat[idx])
+        better = (Ep_i < tol) & (en_i < tol)
+        x[idx[better]] = xi[better]
+        iters[idx] += it
+        Ep, en = check(x)
+        converged = (Ep < tol) & (en < tol)
+    bar.update(2)
+    bar.close()
+    if warn and not converged.all():
+        warnings.warn(f"solve_equilibrium: {int((~converged).sum())} of {B} samples did not converge to "
+                      f"tol={tol:g}; see EquilibriumSolution.converged", RuntimeWarning, stacklevel=2)
+    return EquilibriumSolution(x[:, :n].reshape(*batch, n), x[:, n:].reshape(*batch, nc), converged.reshape(batch),
+                               Ep.reshape(batch), en.reshape(batch), iters.reshape(batch), u)
+
+
+def check_subset(model, x, u):
+    """||E_phys|| and ||e|| of the paper's residual at x = [q; lambda] (B, n + n_c). Returns two (B,)."""
+    n = model.n
     with torch.no_grad():
-        E = model._residual(q, u_flat)
-    E_phys_norm = torch.linalg.vector_norm(E[:, :n], dim=-1)
-    e_norm = torch.linalg.vector_norm(E[:, n:], dim=-1)
-    converged = (E_phys_norm < tol) & (e_norm < tol)
-    if not converged.all():
-        warnings.warn(f"solve_equilibrium: {int((~converged).sum())} of {len(converged)} samples did not "
-                      f"converge to tol={tol:g}; see EquilibriumSolution.converged", RuntimeWarning,
-                      stacklevel=2)
-    return EquilibriumSolution(q.reshape(*batch, n), lam.reshape(*batch, nc), converged.reshape(batch),
-                               E_phys_norm.reshape(batch), e_norm.reshape(batch), iters.reshape(batch))
+        E = model._residual(x[:, :n], u)
+    return torch.linalg.vector_norm(E[:, :n], dim=-1), torch.linalg.vector_norm(E[:, n:], dim=-1)
+
+
+@dataclass
+class BaselineResult:
+    """Result of :func:`solve_lm_baseline`, per input: q (N, n), accepted (N,), ||E|| and ||e|| (N,),
+    function evaluations (N,) and wall time [s] (N,); status and message of scipy per input."""
+
+    q: torch.Tensor
+    accepted: torch.Tensor
+    E_norm: torch.Tensor
+    e_norm: torch.Tensor
+    nfev: torch.Tensor
+    seconds: torch.Tensor
+    messages: list
+
+
+def solve_lm_baseline(model, u, q0=None, tol: float = 1e-12, max_nfev: int = 20000, accept: float = 1e-5,
+                      extra_guesses: int = 2) -> BaselineResult:
+    """The paper's solver (Sec. IV-A, IV-C), faithfully: Levenberg-Marquardt on the complete residual.
+
+    For each input in turn, ``scipy.optimize.least_squares(method="lm")`` on E(q, u) of eq. (18)
+    (28 equations, 16 unknowns) with a three-point finite-difference Jacobian (scipy's
+    ``approx_derivative(method="3-point")`` passed as ``jac``: the 'lm' method's own differences
+    are two-point), ``ftol = xtol = gtol = tol`` and ``max_nfev``. The previous accepted equilibrium
+    is the first initial guess (``q0`` or the arch for the first input); further guesses (the arch,
+    then the zero-input equilibrium) are tried when a solve is not accepted. A solution is accepted
+    when scipy reports convergence and both ||E|| and ||e|| are below ``accept``.
+    """
+    import time
+
+    import numpy as np
+    from scipy.optimize import least_squares
+    from scipy.optimize._numdiff import approx_derivative
+
+    u = model._as_u(u).reshape(-1, 4)
+    n = model.n
+    guesses_fixed = [arch_guess(model).numpy()]
+    ref = reference_equilibrium(model)
+    guesses_fixed.append(ref.x[:n].numpy())
+    prev = (model._as_q(q0).numpy() if q0 is not None else guesses_fixed[0]).copy()
+    out_q, acc, En, en, nfev, secs, msgs = [], [], [], [], [], [], []
+    for uk in u:
+        def fun(qv, uk=uk):
+            with torch.no_grad():
+                return model.residual(torch.from_numpy(qv), uk).numpy()
+
+        def jac(qv, fun=fun):
+            return approx_derivative(fun, qv, method="3-point")
+
+        t0 = time.perf_counter()
+        total_nfev, best = 0, None
+        for guess in [prev] + guesses_fixed[:extra_guesses]:
+            res = least_squares(fun, guess, jac=jac, method="lm", ftol=tol, xtol=tol, gtol=tol, max_nfev=max_nfev)
+            total_nfev += res.nfev + 2 * n * (res.njev or 0)
+            E = res.fun
+            ok = res.success and np.linalg.norm(E) < accept and np.linalg.norm(E[n:]) < accept
+            best = (res, ok)
+            if ok:
+                break
+        res, ok = best
+        secs.append(time.perf_counter() - t0)
+        out_q.append(res.x)
+        acc.append(ok)
+        En.append(float(np.linalg.norm(res.fun)))
+        en.append(float(np.linalg.norm(res.fun[n:])))
+        nfev.append(total_nfev)
+        msgs.append(res.message)
+        if ok:
+            prev = res.x.copy()
+    return BaselineResult(torch.tensor(np.array(out_q)), torch.tensor(acc), torch.tensor(En), torch.tensor(en),
+                          torch.tensor(nfev), torch.tensor(secs), msgs)

@@ -80,24 +80,28 @@ def skew_np(w) -> np.ndarray:
 
 # -- independent references ---------------------------------------------------------------------
 
-def elastica_tip_load(alpha: float) -> tuple[float, float]:
-    """Cantilever elastica under a dead transverse tip load, alpha = P L^2 / EI (no gravity).
+def elastica(alpha_tip: float = 0.0, alpha_weight: float = 0.0) -> tuple[float, float, float]:
+    """Planar cantilever elastica (inextensible, unsheared) clamped horizontally at s = 0.
 
-    theta'' = -alpha cos(theta) on s in [0, 1], theta(0) = 0, theta'(1) = 0 (theta from the
-    undeformed axis towards the load). Solved by shooting on theta'(0) with tight tolerances.
-    Returns (vertical deflection / L, horizontal tip position / L).
+    Loads: a dead transverse tip force, alpha_tip = P L^2 / EI, and a uniform dead transverse
+    load (self-weight), alpha_weight = w L^3 / EI. With theta the tangent angle from the undeformed
+    axis towards the load and s = X / L: theta'' = -(alpha_tip + alpha_weight (1 - s)) cos(theta),
+    theta(0) = 0, theta'(1) = 0. Solved by shooting on theta'(0) (DOP853, rtol 1e-13).
+    Returns (tip deflection along the load / L, tip position along the axis / L, tip angle).
     """
     from scipy.integrate import solve_ivp
     from scipy.optimize import brentq
 
     def shoot(c):
-        sol = solve_ivp(lambda s, y: [y[1], -alpha * math.cos(y[0]), math.sin(y[0]), math.cos(y[0])],
-                        (0.0, 1.0), [0.0, c, 0.0, 0.0], method="DOP853", rtol=1e-13, atol=1e-14)
+        def f(s, y):
+            return [y[1], -(alpha_tip + alpha_weight * (1 - s)) * math.cos(y[0]), math.sin(y[0]), math.cos(y[0])]
+        sol = solve_ivp(f, (0.0, 1.0), [0.0, c, 0.0, 0.0], method="DOP853", rtol=1e-13, atol=1e-15)
         return sol.y[:, -1]
 
-    c = brentq(lambda c: shoot(c)[1], 0.0, 2.0 * alpha, xtol=1e-15, rtol=1e-15)
+    hi = 2.0 * (alpha_tip + alpha_weight)
+    c = brentq(lambda c: shoot(c)[1], 0.0, hi, xtol=1e-15, rtol=1e-15)
     y = shoot(c)
-    return float(y[2]), float(y[3])
+    return float(y[2]), float(y[3]), float(y[0])
 
 
 def rod_tip_ode(kappa, length: float) -> np.ndarray:

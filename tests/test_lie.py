@@ -113,7 +113,7 @@ def test_log_near_pi_round_trips():
     gn = torch.Generator().manual_seed(3)
     x = random_twist(math.pi - 1e-7, gn, 8)
     torch.testing.assert_close(lie.log_se3(lie.exp_se3(x)), x, rtol=0, atol=TOL)
-    torch.testing.assert_close(lie.log_se3(expm(x)), x, rtol=0, atol=1e-10)
+    torch.testing.assert_close(lie.log_se3(expm(x)), x, rtol=0, atol=TOL)
 
 
 def test_log_at_exactly_pi():

@@ -1,0 +1,363 @@
+"""Equilibrium solves (``ccrlib.solvers``): the batched Newton, the arch guess, the zero-input arch
+and its cross-check numbers, batching, optimality, and honest failure reporting (items 8 and 10).
+
+References: the shape facts of platform.md (inward bow, mirror symmetry about x = 0.3145 m, the
+plane y = 0), the T5 tables of gvs-notes §7 (reproduced independently; 6 printed decimals, compared
+to 2e-6), the planar Ritz and elastica cross-checks of the same section, and energy gradients /
+Hessians by autograd for the first- and second-order optimality conditions.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from ccrlib import arch_guess, make_platform, solve_equilibrium
+from ccrlib.solvers import EquilibriumSolution, newton_batched
+from helpers import BASE_SEP, F64, MIRROR_X, equilibrium, platform, t64
+
+U_T5 = (5.0, -3.0, -2.0, 4.0)
+ZERO = (0.0, 0.0, 0.0, 0.0)
+PRINTED = 2e-6          # tolerance on 6-decimal printed values
+
+
+# =============================================================================================
+# newton_batched
+# =============================================================================================
+
+def test_newton_batched_solves_independent_samples():
+    """F_i(x) = (x_0^2 - a_i, x_0 x_1 - 1): root (sqrt(a_i), 1 / sqrt(a_i)); samples must not mix."""
+    a = t64([4.0, 2.0, 9.0, 0.25])
+
+    def fun(x, idx):
+        return torch.stack([x[:, 0] ** 2 - a[idx], x[:, 0] * x[:, 1] - 1.0], dim=-1)
+
+    x0 = t64([[1.0, 1.0], [3.0, 0.1], [1.5, 2.0], [2.0, 2.0]])
+    x, norm, iters = newton_batched(fun, x0, tol=1e-13, max_iter=50)
+    torch.testing.assert_close(x[:, 0], a.sqrt(), rtol=0, atol=1e-13)
+    torch.testing.assert_close(x[:, 1], 1 / a.sqrt(), rtol=0, atol=1e-13)
+    assert (norm <= 1e-13).all()
+    torch.testing.assert_close(norm, torch.linalg.vector_norm(fun(x, torch.arange(4)), dim=-1), rtol=0, atol=0)
+    for i in range(4):                                   # one by one: the same iterates
+        xi, ni, ki = newton_batched(lambda z, idx: fun(z, idx + i), x0[i:i + 1], tol=1e-13, max_iter=50)
+        torch.testing.assert_close(xi[0], x[i], rtol=0, atol=1e-15)
+        assert int(ki[0]) == int(iters[i])
+
+
+def test_newton_batched_counts_nothing_for_a_solved_sample_and_stops_on_no_root():
+    def fun(x, idx):                                     # sample 0: root at 1; sample 1: x^2 + 1, no root
+        shift = t64([-1.0, 1.0])[idx]
+        return (x ** 2 + shift[:, None])
+
+    x, norm, iters = newton_batched(fun, t64([[1.0], [0.5]]), tol=1e-12, max_iter=20)
+    assert int(iters[0]) == 0 and float(norm[0]) == 0.0
+    assert torch.isfinite(x).all() and float(norm[1]) >= 1.0 - 1e-12       # |x^2 + 1| >= 1: reported, not hidden
+    assert int(iters[1]) <= 20
+
+
+def test_newton_batched_quadratic_convergence():
+    """Newton on a smooth system converges in a handful of steps (quadratically) to the root."""
+    def fun(x, idx):
+        return torch.stack([torch.sin(x[:, 0]) + x[:, 1] - 0.3, x[:, 0] - torch.cos(x[:, 1])], dim=-1)
+
+    x, norm, iters = newton_batched(fun, t64([[0.8, 0.1]]), tol=1e-14, max_iter=30)
+    assert float(norm[0]) <= 1e-14 and int(iters[0]) <= 8
+    # the root, checked independently: x0 = cos(x1) and sin(cos(x1)) + x1 = 0.3
+    x1 = float(x[0, 1])
+    assert math.sin(math.cos(x1)) + x1 == pytest.approx(0.3, abs=1e-14)
+    assert float(x[0, 0]) == pytest.approx(math.cos(x1), abs=1e-14)
+
+
+# =============================================================================================
+# arch guess
+# =============================================================================================
+
+def test_arch_guess_is_a_closed_symmetric_constant_curvature_arch():
+    m = platform(True)
+    q = arch_guess(m)
+    assert q.shape == (16,)
+    # constant curvature, equal arms, planar, bending towards each other
+    assert float(q[2]) == float(q[6]) > 0
+    assert torch.all(q[[0, 1, 3, 4, 5, 7, 8]] == 0)
+    th, phi = float(q[2]), float(q[9])
+    assert th + phi / 2 == pytest.approx(math.pi / 2, abs=1e-12)          # object apex horizontal
+    # span: 2 L (1 - cos th) / th + chord of the object arc = 0.629
+    span = 2 * 0.4 * (1 - math.cos(th)) / th + 2 * 0.22 / phi * math.sin(phi / 2)
+    assert span == pytest.approx(BASE_SEP, abs=1e-12)
+    assert float(torch.linalg.vector_norm(m.closure_error(q))) < 1e-12
+
+
+# =============================================================================================
+# zero-input arch (item 8)
+# =============================================================================================
+
+def mirror_checks(model, q):
+    """platform.md: symmetric about x = 0.3145 m (markers and every pose), in the plane y = 0."""
+    mk = model.markers(q)
+    torch.testing.assert_close(mk[4:, 0], BASE_SEP - mk[:4, 0], rtol=0, atol=1e-12)
+    torch.testing.assert_close(mk[4:, 2], mk[:4, 2], rtol=0, atol=1e-12)
+    assert float(mk[:, 1].abs().max()) < 1e-12
+    g = model.poses(q)
+    assert float(g[..., 1, 3].abs().max()) < 1e-12
+    # reflection x -> 2 * 0.3145 - x; CR2's frames are CR1's reflected with local z flipped; the
+    # object reflects onto itself run backwards (tangent flipped), g_obj(L_o - X) = M g_obj(X) diag(-1, 1, 1)
+    M = torch.eye(4, dtype=F64)
+    M[0, 0], M[0, 3] = -1.0, 2 * MIRROR_X
+    torch.testing.assert_close(g[1], M @ g[0] @ torch.diag(t64([1, 1, -1, 1])), rtol=0, atol=1e-12)
+    n_obj = model._tip[2] + 1
+    torch.testing.assert_close(g[2, :n_obj].flip(0), M @ g[2, :n_obj] @ torch.diag(t64([-1, 1, 1, 1])),
+                               rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("gravity", [True, False], ids=["gravity", "no-gravity"])
+def test_zero_input_arch_shape(gravity):
+    model, sol = platform(gravity), equilibrium(gravity, ZERO)
+    assert isinstance(sol, EquilibriumSolution)
+    assert bool(sol.converged) and float(sol.e_norm) < 1e-10 and float(sol.E_phys_norm) < 1e-10
+    q = sol.q
+    assert float(torch.linalg.vector_norm(model.closure_error(q))) < 1e-10
+    mk = model.markers(q)
+    # bows inwards: CR1's markers at x > 0, moving further in with height; CR2 mirrored
+    assert torch.all(mk[:4, 0] > 0) and torch.all(torch.diff(mk[:4, 0]) > 0) and torch.all(torch.diff(mk[:4, 2]) > 0)
+    assert torch.all(mk[4:, 0] < BASE_SEP) and torch.all(torch.diff(mk[4:, 0]) < 0)
+    mirror_checks(model, q)
+    # no out-of-plane strain at zero input
+    assert float(q[[0, 1, 4, 5, 8]].abs().max()) < 1e-12
+    # facts of platform.md: tip tangent ~55 deg from vertical, apex ~0.35 m, ~3 cm above the tips,
+    # arm curvature falling from ~4 to ~1 1/m, object in tension just under 1 N
+    g = model.poses(q)
+    tip = g[0, model._tip[0]]
+    assert 50 < math.degrees(math.acos(float(tip[2, 0]))) < 60
+    apex = float(g[2, model.stack.station(2, 0.5), 2, 3])
+    assert 0.34 < apex < 0.36 and 0.02 < apex - float(tip[2, 3]) < 0.04
+    k_base, k_tip = float(q[2] - q[3]) / 0.4, float(q[2] + q[3]) / 0.4
+    assert 3.5 < k_base < 4.5 and 0.5 < k_tip < 1.5
+    # the object pulls CR1's tip along its own tangent (towards CR2): tension, just under 1 N
+    # without gravity (its weight lowers it by about a tenth)
+    assert float(sol.lam[3]) > 0
+    assert (0.9 if not gravity else 0.8) < float(torch.linalg.vector_norm(sol.lam[3:6])) < 1.0
+
+
+def test_t5_without_gravity():
+    """gvs-notes §7 T5, gravity-free table."""
+    model, sol = platform(False), equilibrium(False, ZERO)
+    q = sol.q.numpy()
+    arm = [0, 0, 0.958761, -0.604222]
+    np.testing.assert_allclose(q[0:4], arm, rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(q[4:8], arm, rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(q[8:10], [0, 1.224071], rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(q[10:16], [-1.517129, -0.479325, -0.479325, 0.300171, -0.173177, 0.212949],
+                               rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(sol.lam.numpy()[:6], [0, 0, 0.111107, 0.818427, 0.574497, 0], rtol=0, atol=PRINTED)
+    mk = model.markers(sol.q).numpy()
+    cr1 = np.array([[0.018084, 0.097824], [0.065699, 0.185398], [0.132844, 0.259276], [0.211240, 0.321251]])
+    np.testing.assert_allclose(mk[:4][:, [0, 2]], cr1, rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(mk[4:, 0], 0.629 - cr1[:, 0], rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(mk[4:, 2], cr1[:, 1], rtol=0, atol=PRINTED)
+    g = model.poses(sol.q)
+    assert float(g[2, model.stack.station(2, 0.5), 2, 3]) == pytest.approx(0.353875, abs=PRINTED)
+
+
+def test_t5_with_gravity():
+    """gvs-notes §7 T5, table with gravity."""
+    model, sol = platform(True), equilibrium(True, ZERO)
+    q = sol.q.numpy()
+    np.testing.assert_allclose(q[2:4], [0.955762, -0.613506], rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(q[6:8], [0.955762, -0.613506], rtol=0, atol=PRINTED)
+    assert q[9] == pytest.approx(1.230069, abs=PRINTED)
+    cr1 = np.array([[0.018141, 0.097811], [0.065844, 0.185337], [0.133010, 0.259200], [0.211305, 0.321306]])
+    mk = model.markers(sol.q).numpy()
+    np.testing.assert_allclose(mk[:4][:, [0, 2]], cr1, rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(mk[4:, 0], 0.629 - cr1[:, 0], rtol=0, atol=PRINTED)
+
+
+def test_t5_actuated_case():
+    """gvs-notes §7 T5: u = (5, -3, -2, 4) with gravity."""
+    model, sol = platform(True), equilibrium(True, U_T5)
+    assert bool(sol.converged)
+    q = sol.q.numpy()
+    np.testing.assert_allclose(q[0:4], [0.017553, -0.004297, 0.959404, -0.597254], rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(q[4:8], [-0.017720, 0.003148, 0.956292, -0.617169], rtol=0, atol=PRINTED)
+    np.testing.assert_allclose(q[8:10], [-0.018789, 1.225943], rtol=0, atol=PRINTED)
+    tip = model.poses(sol.q)[0, model._tip[0], :3, 3].numpy()
+    np.testing.assert_allclose(tip, [0.210952, -0.003486, 0.321401], rtol=0, atol=PRINTED)
+    # the same equilibrium from the arch guess and warm-started from the zero-input arch
+    for q0 in (arch_guess(model), equilibrium(True, ZERO).q):
+        other = solve_equilibrium(model, t64(U_T5), q0=q0)
+        assert bool(other.converged)
+        torch.testing.assert_close(other.q, sol.q, rtol=0, atol=1e-11)
+
+
+def test_planar_ritz_cross_check():
+    """gvs-notes §7: a planar Ritz solution with exact integration gives arm (0.958789, -0.604169) and
+    object 1.224014 (gravity-free); with many Gauss points the model's quadrature error vanishes."""
+    model = make_platform(gravity=0.0, n_gauss=15)
+    sol = solve_equilibrium(model, t64(ZERO))
+    assert bool(sol.converged)
+    q = sol.q.numpy()
+    np.testing.assert_allclose(q[2:4], [0.958789, -0.604169], rtol=0, atol=PRINTED)
+    assert q[9] == pytest.approx(1.224014, abs=PRINTED)
+
+
+@pytest.mark.parametrize("gravity,tip_ref,apex_ref", [(False, (0.210723, 0.322174), 0.353173),
+                                                      (True, (0.210826, 0.322169), None)],
+                         ids=["no-gravity", "gravity"])
+def test_refined_model_approaches_the_elastica(gravity, tip_ref, apex_ref):
+    """gvs-notes §7: a high-fidelity elastica gives CR1's tip and the apex; the order-1 model is ~1 mm
+    off, a refined basis must close that gap (to a few micrometres)."""
+    model = make_platform(gravity=9.81 if gravity else 0.0, arm_order=3, object_order=3, n_gauss=11)
+    sol = solve_equilibrium(model, t64(ZERO))
+    assert bool(sol.converged)
+    g = model.poses(sol.q)
+    tip = g[0, model._tip[0], :3, 3].numpy()
+    np.testing.assert_allclose(tip[[0, 2]], tip_ref, rtol=0, atol=5e-6)
+    if apex_ref is not None:
+        assert float(g[2, model.stack.station(2, 0.5), 2, 3]) == pytest.approx(apex_ref, abs=5e-6)
+    mirror_checks(model, sol.q)
+
+
+def test_torsion_model_has_the_same_arch():
+    """Adding torsion does not change the planar zero-input arch (torsion stays zero)."""
+    m = make_platform(torsion=True)
+    sol = solve_equilibrium(m, t64(ZERO))
+    assert bool(sol.converged)
+    ref = equilibrium(True, ZERO).q
+    B = m.arm_basis
+    for arm, sl in (("CR1", slice(0, 4)), ("CR2", slice(4, 8))):
+        qa = sol.q[m.slices[arm]]
+        assert float(qa[[B.column("torsion", j) for j in (0, 1)]].abs().max()) < 1e-12
+        for j, (c, o) in enumerate([("bend_y", 0), ("bend_y", 1), ("bend_z", 0), ("bend_z", 1)]):
+            assert float(qa[B.column(c, o)]) == pytest.approx(float(ref[sl][j]), abs=1e-10)
+    torch.testing.assert_close(m.markers(sol.q), platform(True).markers(ref), rtol=0, atol=1e-10)
+
+
+# =============================================================================================
+# batching, the KKT multipliers and optimality
+# =============================================================================================
+
+def test_batched_solve_equals_single_solves():
+    model = platform(True)
+    U = t64([U_T5, (-1.0, 2.0, 0.5, 0.0), (0.0, 0.0, 3.0, -5.0)])
+    batch = solve_equilibrium(model, U)
+    assert batch.q.shape == (3, 16) and batch.lam.shape == (3, 12) and batch.converged.shape == (3,)
+    assert bool(batch.converged.all())
+    for i in range(3):
+        one = solve_equilibrium(model, U[i])
+        assert one.q.shape == (16,) and one.converged.shape == ()
+        torch.testing.assert_close(batch.q[i], one.q, rtol=0, atol=1e-12)
+        torch.testing.assert_close(batch.lam[i], one.lam, rtol=0, atol=1e-12)
+    # two leading dimensions
+    two = solve_equilibrium(model, U[:2].reshape(2, 1, 4).expand(2, 2, 4))
+    assert two.q.shape == (2, 2, 16)
+    torch.testing.assert_close(two.q[:, 1], batch.q[:2], rtol=0, atol=1e-12)
+
+
+def tensions(u):
+    """(arm, tendon 0/90/180/270 deg) tensions of the antagonistic-pair inputs (platform.md)."""
+    u = torch.as_tensor(u, dtype=F64)
+    pos, neg = torch.relu(u).reshape(2, 2), torch.relu(-u).reshape(2, 2)
+    return torch.cat([pos, neg], dim=-1)
+
+
+def potential(model, u):
+    """Total potential: elastic + gravity + tendon (T l per tendon, the work of the tensions)."""
+    T = tensions(u)
+    return lambda q: model.elastic_energy(q) + model.gravitational_potential(q) + (T * model.tendon_lengths(q)).sum()
+
+
+@pytest.mark.parametrize("u", [ZERO, U_T5], ids=["u0", "u5-3-24"])
+def test_multipliers_satisfy_the_kkt_equations(u):
+    model, sol = platform(True), equilibrium(True, u)
+    q, lam, ut = sol.q, sol.lam, t64(u)
+    A = model.constraint_jacobian(q)
+    lhs = model.K @ q - model.actuation_force(q, ut) - model.gravity_force(model.state(q))
+    torch.testing.assert_close(lhs, A.T @ lam, rtol=0, atol=1e-10)
+    # ... and from the energies alone: grad(U + V_g + T.l) = A^T lambda
+    grad = torch.func.grad(potential(model, ut))(q)
+    torch.testing.assert_close(grad, A.T @ lam, rtol=0, atol=1e-10)
+    assert float(torch.linalg.vector_norm(model.kkt_residual(q, lam, ut))) < 1e-10
+
+
+@pytest.mark.parametrize("u", [ZERO, U_T5], ids=["u0", "u5-3-24"])
+def test_equilibrium_is_a_constrained_local_minimum(u):
+    """Second-order condition: the Hessian of the Lagrangian U + V_g + T.l - lambda.e, restricted to
+    the tangent space null(A) of the constraint manifold, is positive definite."""
+    model, sol = platform(True), equilibrium(True, u)
+    q, lam = sol.q, sol.lam
+    Pi = potential(model, t64(u))
+    H = torch.autograd.functional.hessian(lambda x: Pi(x) - lam @ model.closure_error(x), q)
+    A = model.constraint_jacobian(q)
+    _, s, Vh = torch.linalg.svd(A)
+    assert float(s[-1]) > 1e-6 * float(s[0])                                # full rank 12
+    Z = Vh[12:].T                                                            # (16, 4) basis of null(A)
+    eig = torch.linalg.eigvalsh(Z.T @ H @ Z)
+    assert float(eig.min()) > 0, eig
+
+
+# =============================================================================================
+# honest convergence flags (item 10)
+# =============================================================================================
+
+def test_non_convergence_is_reported():
+    """max_iter = 1 from the arch at a large input cannot reach tol: converged = False, a
+    RuntimeWarning, and residual norms that are the true ones at the returned q."""
+    model = platform(True)
+    u = t64([5.0, 5.0, -5.0, -5.0])
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        sol = solve_equilibrium(model, u, q0=arch_guess(model), max_iter=1)
+    assert not bool(sol.converged)
+    R = model.residual(sol.q, u)
+    assert float(sol.E_phys_norm) == pytest.approx(float(torch.linalg.vector_norm(R[:16])), rel=1e-12)
+    assert float(sol.e_norm) == pytest.approx(float(torch.linalg.vector_norm(R[16:])), rel=1e-12)
+    assert max(float(sol.E_phys_norm), float(sol.e_norm)) >= 1e-10
+
+
+def test_both_residual_parts_must_be_small():
+    """The arch guess closes the chain exactly (||e|| ~ 1e-16) but is not in equilibrium: with no
+    Newton step allowed it must not be reported as converged."""
+    model = platform(True)
+    with pytest.warns(RuntimeWarning):
+        sol = solve_equilibrium(model, t64(ZERO), q0=arch_guess(model), max_iter=0)
+    assert float(sol.e_norm) < 1e-12 and float(sol.E_phys_norm) > 1e-6
+    assert not bool(sol.converged) and int(sol.iterations) == 0
+    torch.testing.assert_close(sol.q, arch_guess(model), rtol=0, atol=0)
+
+
+def test_partial_non_convergence_in_a_batch():
+    model = platform(True)
+    U = t64([ZERO, (5.0, 5.0, -5.0, -5.0)])
+    q0 = torch.stack([equilibrium(True, ZERO).q, arch_guess(model)])
+    with pytest.warns(RuntimeWarning, match="1 of 2"):
+        sol = solve_equilibrium(model, U, q0=q0, max_iter=1)
+    assert sol.converged.tolist() == [True, False]
+
+
+def test_converged_flag_means_the_residual_is_small():
+    model = platform(True)
+    U = t64([U_T5, (-4.0, 1.0, 2.0, -3.0)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)                    # a converged solve does not warn
+        sol = solve_equilibrium(model, U, tol=1e-11)
+    assert bool(sol.converged.all())
+    R = model.residual(sol.q, U)
+    assert float(torch.linalg.vector_norm(R[:, :16], dim=-1).max()) < 1e-11
+    assert float(torch.linalg.vector_norm(R[:, 16:], dim=-1).max()) < 1e-11
+    torch.testing.assert_close(sol.E_phys_norm, torch.linalg.vector_norm(R[:, :16], dim=-1), rtol=1e-6, atol=1e-15)
+
+
+def test_solver_input_checks():
+    model = platform(True)
+    with pytest.raises(ValueError, match=r"\bu\b"):
+        solve_equilibrium(model, torch.zeros(3, dtype=F64))
+    with pytest.raises(ValueError, match=r"\bu\b"):
+        solve_equilibrium(model, t64([0.0, float("nan"), 0.0, 0.0]))
+    with pytest.raises(ValueError, match=r"\bq0?\b"):
+        solve_equilibrium(model, torch.zeros(4, dtype=F64), q0=torch.zeros(15, dtype=F64))
+    bad = arch_guess(model)
+    bad[0] = float("nan")
+    with pytest.raises(ValueError, match=r"\bq0?\b"):
+        solve_equilibrium(model, torch.zeros(4, dtype=F64), q0=bad)
