@@ -20,7 +20,7 @@ import torch
 
 __all__ = [
     "skew", "unskew", "hat", "vee", "ad", "coad", "Ad", "Ad_inv", "coAd", "inv_se3",
-    "exp_se3", "log_se3", "dexp", "ad_apply", "dexp_coefficients", "dexp_apply", "Ad_apply", "Ad_inv_apply", "rotation_y",
+    "exp_se3", "log_se3", "dexp", "ad_apply", "se3_coefficients", "dexp_coefficients", "dexp_apply", "Ad_apply", "Ad_inv_apply", "rotation_y",
 ]
 
 _F64 = torch.float64
@@ -81,15 +81,11 @@ def _coefficients(t: torch.Tensor, threshold: float, series: torch.Tensor, close
     return out
 
 
-def _exp_closed(th, t):
-    s, c = torch.sin(th), torch.cos(th)
-    return torch.stack([s / th, (1 - c) / t, (th - s) / (th * t)], dim=-1)
-
-
-def _dexp_closed(th, t):
-    s, c = torch.sin(th), torch.cos(th)
-    return torch.stack([(4 - 4 * c - th * s) / (2 * t), (4 * th - 5 * s + th * c) / (2 * th * t),
-                        (2 - 2 * c - th * s) / (2 * t * t), (2 * th - 3 * s + th * c) / (2 * th * t * t)], dim=-1)
+def _se3_closed(th, t):
+    # a = sin/th, b = (1 - cos)/th^2, c = (th - sin)/th^3, and the dexp coefficients from them:
+    # f1 = 2b - a/2, f2 = (5c - b)/2, f3 = (2b - a)/(2 th^2), f4 = (3c - b)/(2 th^2).
+    abc = torch.stack([torch.sin(th) / th, (1 - torch.cos(th)) / t, (th - torch.sin(th)) / (th * t)], dim=-1)
+    return torch.cat([abc, abc @ _F12_MAP, (abc @ _F34_MAP) / (2 * t[..., None])], dim=-1)
 
 
 def _constant_map(rows: int, cols: int, entries) -> torch.Tensor:
@@ -108,16 +104,21 @@ def _skew_entries(row0: int, col0: int, k0: int):
             (row0 + 2, col0 + 0, k0 + 1, -1.0), (row0 + 2, col0 + 1, k0 + 0, 1.0)]
 
 
-_EXP_SERIES = _series_matrix(_EXP_A, _EXP_B, _EXP_C)
+_SE3_SERIES = _series_matrix(_EXP_A, _EXP_B, _EXP_C, _T_F1, _T_F2, _T_F3, _T_F4)
+_F12_MAP = torch.tensor([[-0.5, 0.0], [2.0, -0.5], [0.0, 2.5]], dtype=_F64)
+_F34_MAP = torch.tensor([[-1.0, 0.0], [2.0, -1.0], [0.0, 3.0]], dtype=_F64)
 _EYE3 = torch.eye(3, dtype=_F64)
 _BOTTOM = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=_F64)
 # [a, b, c, a t, b t, c t] -> coefficients of (I, W, w w^T) in R (first three) and V (last three).
 _EXP_COEF_MAP = torch.tensor([[0, 1, 0, 0, 0, 0], [0, 0, 1, 0, 1, 0], [0, 0, 0, 0, 0, 1],
                               [0, 0, 0, 0, 0, 0], [-1, 0, 0, 0, 0, 0], [0, 0, 0, -1, 0, 0]], dtype=_F64)
 _EXP_ONE = torch.tensor([1.0, 0, 0, 1.0, 0, 0], dtype=_F64)
-_DEXP_SERIES = _series_matrix(_T_F1, _T_F2, _T_F3, _T_F4)
 _LOG_D_SERIES = _series_matrix(_LOG_D)
 _ASIN_SERIES = _series_matrix(_ASIN_OVER_X)
+# Reads sin(th) * axis = unskew(R) and tr(R) / 2 from the 9 entries of R, row-major.
+_LOG_READ = torch.tensor([[0, 0, 0, 0.5], [0, 0, -0.5, 0], [0, 0.5, 0, 0],
+                          [0, 0, 0.5, 0], [0, 0, 0, 0.5], [-0.5, 0, 0, 0],
+                          [0, -0.5, 0, 0], [0.5, 0, 0, 0], [0, 0, 0, 0.5]], dtype=_F64)
 
 _SKEW_MAP = _constant_map(3, 3, _skew_entries(0, 0, 0))
 _HAT_MAP = _constant_map(4, 4, _skew_entries(0, 0, 0) + [(i, 3, 3 + i, 1.0) for i in range(3)])
@@ -203,16 +204,26 @@ def inv_se3(g: torch.Tensor) -> torch.Tensor:
     return torch.cat([torch.cat([Rt, p], dim=-1), g[..., 3:4, :]], dim=-2)
 
 
-def exp_se3(xi: torch.Tensor) -> torch.Tensor:
+def se3_coefficients(xi: torch.Tensor) -> torch.Tensor:
+    """The angle functions of exp and dexp at once: (..., 6) -> (..., 7).
+
+    ``(a, b, c, f1, f2, f3, f4)`` with a = sin(th)/th, b = (1 - cos th)/th^2, c = (th - sin th)/th^3
+    (exp) and ``dexp = I + f1 ad + f2 ad^2 + f3 ad^3 + f4 ad^4``; all even in theta = |w|.
+    """
+    return _coefficients((xi[..., :3] ** 2).sum(-1), _SERIES_T, _SE3_SERIES, _se3_closed)
+
+
+def exp_se3(xi: torch.Tensor, coefficients: torch.Tensor | None = None) -> torch.Tensor:
     """Exponential map se(3) -> SE(3) of a twist ``(w; v)``. (..., 6) -> (..., 4, 4).
 
     ``R = I + a W + b W^2`` and ``p = (I + b W + c W^2) v`` with ``W = skew(w)``, theta = |w|,
-    a = sin(th)/th, b = (1 - cos th)/th^2, c = (th - sin th)/th^3.
+    a = sin(th)/th, b = (1 - cos th)/th^2, c = (th - sin th)/th^3. ``coefficients`` may pass
+    precomputed :func:`se3_coefficients` of xi.
     """
     _check_last(xi, 6, "xi")
     w = xi[..., :3]
     t = (w * w).sum(-1)
-    abc = _coefficients(t, _SERIES_T, _EXP_SERIES, _exp_closed)                      # (..., 3)
+    abc = (se3_coefficients(xi) if coefficients is None else coefficients)[..., :3]
     # R = (1 - b t) I + a W + b w w^T and V = (1 - c t) I + b W + c w w^T, since W^2 = w w^T - t I:
     # both as one product of their coefficients with the basis [I, W, w w^T].
     coef = (torch.cat([abc, abc * t[..., None]], dim=-1) @ _EXP_COEF_MAP + _EXP_ONE).reshape(*t.shape, 2, 3)
@@ -246,8 +257,8 @@ def log_se3(g: torch.Tensor) -> torch.Tensor:
     """
     _check_pose(g)
     R, p = g[..., :3, :3], g[..., :3, 3]
-    sin_axis = unskew(R)                                  # sin(th) * axis
-    cos_th = 0.5 * (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0)
+    st = R.reshape(*R.shape[:-2], 9) @ _LOG_READ                  # (sin(th) axis, (tr R - 1) / 2 + 1/2)
+    sin_axis, cos_th = st[..., :3], st[..., 3] - 0.5
     s2 = (sin_axis * sin_axis).sum(-1)
     small = s2 < _LOG_SERIES_T
     near_zero = small & (cos_th >= 0)
@@ -278,7 +289,7 @@ def dexp(xi: torch.Tensor) -> torch.Tensor:
     and ``exp(xi)^-1 d/ds exp(xi + s dxi) = hat(T(-xi) dxi)`` (body form).
     """
     _check_last(xi, 6, "xi")
-    f = _coefficients((xi[..., :3] ** 2).sum(-1), _SERIES_T, _DEXP_SERIES, _dexp_closed)
+    f = se3_coefficients(xi)[..., 3:]
     f1, f2, f3, f4 = f[..., 0], f[..., 1], f[..., 2], f[..., 3]
     A1 = ad(xi)
     A2 = A1 @ A1
@@ -300,16 +311,17 @@ def ad_apply(xi: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
 
 def dexp_coefficients(xi: torch.Tensor) -> torch.Tensor:
     """(f1, f2, f3, f4) of ``dexp(xi) = I + f1 ad + f2 ad^2 + f3 ad^3 + f4 ad^4``. (..., 6) -> (..., 4)."""
-    return _coefficients((xi[..., :3] ** 2).sum(-1), _SERIES_T, _DEXP_SERIES, _dexp_closed)
+    return se3_coefficients(xi)[..., 3:]
 
 
 def dexp_apply(xi: torch.Tensor, Y: torch.Tensor, coefficients: torch.Tensor | None = None) -> torch.Tensor:
     """``dexp(xi) @ Y`` by repeated products with ad_xi: (..., 6), (..., 6, m) -> (..., 6, m).
 
-    ``coefficients`` may pass precomputed :func:`dexp_coefficients` of xi.
+    ``coefficients`` may pass precomputed :func:`dexp_coefficients` (or all seven
+    :func:`se3_coefficients`) of xi.
     """
     _check_last(xi, 6, "xi")
-    f = (dexp_coefficients(xi) if coefficients is None else coefficients)[..., None, None]
+    f = (dexp_coefficients(xi) if coefficients is None else coefficients[..., -4:])[..., None, None]
     A = ad(xi)
     out, term = Y, Y
     for k in range(4):

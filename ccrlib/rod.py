@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from .bases import StrainBasis
-from .lie import Ad_apply, Ad_inv_apply, ad, ad_apply, dexp_apply, dexp_coefficients, exp_se3, skew
+from .lie import Ad_apply, Ad_inv_apply, ad, ad_apply, dexp_apply, exp_se3, se3_coefficients, skew
 
 __all__ = ["RodSection", "quadrature_grid", "RodStack", "OpenRod", "REFERENCE_STRAIN"]
 
@@ -211,10 +211,14 @@ class RodStack:
         omega, Z = self.magnus(q_loc, jacobian)
         lead = omega.shape[:-3]
         if base_twist is None:
-            E = exp_se3(omega)
+            twists = omega
         else:
             twists = torch.cat([omega.reshape(*lead, -1, 6), base_twist[..., None, :]], dim=-2)
-            E_all = exp_se3(twists)
+        coef = se3_coefficients(twists)                 # exp and dexp share the angle functions
+        E_all = exp_se3(twists, coef)
+        if base_twist is None:
+            E = E_all
+        else:
             E, E_base = E_all[..., :-1, :, :].reshape(*omega.shape[:-1], 4, 4), E_all[..., -1, :, :]
         g = [torch.eye(4, dtype=_F64).expand(*lead, self.R, 4, 4)]
         for k in range(self.K):
@@ -222,14 +226,11 @@ class RodStack:
         g = torch.stack(g, dim=-3)
         Y = T_base = None
         if jacobian:
-            if base_twist is None:
-                Y = Ad_apply(g[..., :-1, :, :], dexp_apply(omega, Z))
-            else:
-                twists = torch.cat([omega.reshape(*lead, -1, 6), -base_twist[..., None, :]], dim=-2)
-                f = dexp_coefficients(twists)
-                Y = Ad_apply(g[..., :-1, :, :], dexp_apply(omega, Z, f[..., :-1, :].reshape(*omega.shape[:-1], 4)))
-                eye = torch.eye(6, dtype=_F64).expand(*lead, 6, 6)
-                T_base = dexp_apply(-base_twist, eye, f[..., -1, :])
+            f_steps = coef if base_twist is None else coef[..., :-1, :].reshape(*omega.shape[:-1], 7)
+            Y = Ad_apply(g[..., :-1, :, :], dexp_apply(omega, Z, f_steps))
+            if base_twist is not None:
+                # dexp(-x) has the coefficients of dexp(x): they are even in the angle.
+                T_base = dexp_apply(-base_twist, torch.eye(6, dtype=_F64).expand(*lead, 6, 6), coef[..., -1, :])
         if base_twist is None:
             return g, Y
         return g, Y, E_base, T_base

@@ -222,7 +222,7 @@ def _chord(model, x, u, lu, tol, max_iter, progress=None):
             iters[take] += 1
             slow[idx[~ok]] = True
             if progress is not None:
-                progress.update(0)
+                progress.update(int((norm[take] <= tol).sum()))
     return x, norm, iters, slow
 
 
@@ -258,7 +258,7 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
     u_flat = u.reshape(-1, 4)
     B = len(u_flat)
     iters = torch.zeros(B, dtype=torch.long)
-    bar = tqdm(total=4, desc="equilibria", disable=not progress, leave=False)
+    bar = tqdm(total=B, desc="equilibria", unit="input", disable=not progress, leave=False)
     newton_tol = 0.1 * tol      # on the KKT norm, which bounds both ||E_phys|| and ||e||
     ref = reference_equilibrium(model)
 
@@ -281,16 +281,18 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         with torch.no_grad():
             x = torch.cat([q_start, _least_squares_multipliers(model, q_start, u_flat)], dim=-1).clone()
     bar.set_postfix_str("simplified Newton")
-    x, norm, iters, slow = _chord(model, x, u_flat, ref.lu, newton_tol, max_iter)
+    with torch.no_grad():
+        start = torch.linalg.vector_norm(model._kkt_residual(x[:, :n], x[:, n:], u_flat), dim=-1)
+    bar.update(int((start <= newton_tol).sum()))
+    x, norm, iters, slow = _chord(model, x, u_flat, ref.lu, newton_tol, max_iter, bar)
     redo = norm > newton_tol
-    bar.update(1)
     bar.set_postfix_str("Newton")
     if redo.any():
         idx = redo.nonzero()[:, 0]
         q, lam, _, it = _newton_exact(model, x[idx, :n], x[idx, n:], u_flat[idx], newton_tol, max_iter)
         x[idx] = torch.cat([q, lam], dim=-1)
         iters[idx] += it
-    bar.update(1)
+        bar.update(len(idx))
 
     def check(x):
         with torch.no_grad():
@@ -320,7 +322,6 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         iters[idx] += it
         Ep, en = check(x)
         converged = (Ep < tol) & (en < tol)
-    bar.update(2)
     bar.close()
     if warn and not converged.all():
         warnings.warn(f"solve_equilibrium: {int((~converged).sum())} of {B} samples did not converge to "
