@@ -12,12 +12,13 @@ reaction wrench lambda_i acts in B's connection frame, so the generalised reacti
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
 
 from .bases import bending_basis
-from .lie import Ad, Ad_inv, Ad_inv_apply, dexp, exp_se3, inv_se3, log_se3, rotation_y
+from .lie import Ad, Ad_inv, Ad_inv_apply, all_branches, dexp, exp_se3, inv_se3, log_se3, rotation_y
 from .platform import PlatformParameters
 from .rod import RodSection, RodStack, quadrature_grid
 
@@ -104,6 +105,8 @@ class ClosedChainModel:
         self.constant_actuation = o[0] is None and all(x is None for x in o[3:])
         self._tendon_forces0 = self._tendon_forces(torch.zeros(self.n, dtype=_F64))
         self.marker_names = MARKER_NAMES
+        self.fast_single_input = True      # traced single-input path of residual() and the solvers
+        self._traces: dict = {}
         self._marker_idx = [self.stack.station(ARM1, x) for x in marker_xbar]
         self._tip = [self.stack.tip(r) for r in range(3)]
         self._rods = [ARM1, ARM2, OBJ]
@@ -282,7 +285,35 @@ class ClosedChainModel:
 
     def residual(self, q, u) -> torch.Tensor:
         """The complete static residual E = [E_phys; e] (eq. 18). (..., n), (..., 4) -> (..., n + n_c)."""
-        return self._residual(self._as_q(q), self._as_u(u))
+        q, u = self._as_q(q), self._as_u(u)
+        if self._single(q, u):
+            return self._traced("residual", self._residual_block, q, u)
+        return self._residual(q, u)
+
+    # -- single-input fast path -----------------------------------------------------------------
+    def _single(self, *xs) -> bool:
+        """Whether the traced single-input path applies: one input, no autograd wanted."""
+        return self.fast_single_input and xs[0].ndim <= 2 and xs[0].shape[0:1] in ((1,), (self.n,)) \
+            and all(x.ndim == xs[0].ndim and (x.ndim == 1 or len(x) == 1) and not x.requires_grad for x in xs)
+
+    def _traced(self, key: str, fn, *args) -> torch.Tensor:
+        """Evaluate ``fn(*args)`` through a TorchScript trace of it, taken once per input shape.
+
+        One input pays about 2 ms of eager operator dispatch; the trace replays the same operations
+        with far less overhead. It is taken with every branch of the angle switches evaluated
+        (``lie.all_branches``), so it is valid for every input, and runs in inference mode; the
+        result is cloned out of it (identical values: tests/test_chain.py checks).
+        """
+        key = (key,) + tuple(a.shape for a in args)
+        tr = self._traces.get(key)
+        if tr is None:
+            with all_branches(), warnings.catch_warnings(), torch.no_grad():
+                warnings.simplefilter("ignore")
+                tr = torch.jit.trace(fn, args, check_trace=False)
+            self._traces[key] = tr
+        with torch.inference_mode():
+            out = tr(*args)
+        return out.clone()
 
     def _residual(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         batch = torch.broadcast_shapes(q.shape[:-1], u.shape[:-1])
@@ -308,6 +339,11 @@ class ClosedChainModel:
         return self._kkt_residual(self._as_q(q), lam, self._as_u(u))
 
     def _kkt_residual(self, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() or not self._single(q, lam, u):
+            return self._kkt_block(q, lam, u)
+        return self._traced("kkt", self._kkt_block, q, lam, u)
+
+    def _kkt_block(self, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         st = self._state(q)
         r = -self._generalized_force(st, u) - (st.A.transpose(-1, -2) @ lam[..., None])[..., 0]
         return torch.cat([r, st.e.expand(*r.shape[:-1], self.n_c)], dim=-1)

@@ -16,6 +16,9 @@ and the unused branch is evaluated at a safe angle so that autograd never sees 0
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import torch
 
 __all__ = [
@@ -24,6 +27,21 @@ __all__ = [
 ]
 
 _F64 = torch.float64
+
+# When set, every branch of the small-angle and near-pi cases is evaluated (and selected with
+# torch.where) instead of skipping the branches no entry needs: a trace taken in this mode is
+# valid for every input (see ccrlib.chain's single-input fast path).
+_ALL_BRANCHES: contextvars.ContextVar[bool] = contextvars.ContextVar("ccrlib_all_branches", default=False)
+
+
+@contextlib.contextmanager
+def all_branches():
+    """Evaluate every branch of the closed-form/series switches (for tracing)."""
+    token = _ALL_BRANCHES.set(True)
+    try:
+        yield
+    finally:
+        _ALL_BRANCHES.reset(token)
 
 # theta^2 below which the series are used. The series below converge to < 1e-17 there, and the
 # closed forms lose at most about eps / theta relative precision above it.
@@ -75,7 +93,7 @@ def _coefficients(t: torch.Tensor, threshold: float, series: torch.Tensor, close
     """
     small = t < threshold
     out = _power_series(t, series)
-    if not bool(small.all()):
+    if _ALL_BRANCHES.get() or not bool(small.all()):
         ts = torch.where(small, torch.full_like(t, 4 * threshold), t)
         out = torch.where(small[..., None], out, closed_form(torch.sqrt(ts), ts))
     return out
@@ -263,12 +281,12 @@ def log_se3(g: torch.Tensor) -> torch.Tensor:
     small = s2 < _LOG_SERIES_T
     near_zero = small & (cos_th >= 0)
     w = _power_series(torch.where(near_zero, s2, torch.zeros_like(s2)), _ASIN_SERIES) * sin_axis
-    if not bool(near_zero.all()):
+    if _ALL_BRANCHES.get() or not bool(near_zero.all()):
         sin_th = torch.sqrt(torch.where(small, torch.ones_like(s2), s2))
         w_regular = (torch.atan2(sin_th, cos_th) / sin_th)[..., None] * sin_axis
         w = torch.where(near_zero[..., None], w, w_regular)
         near_pi = small & (cos_th < 0)
-        if bool(near_pi.any()):
+        if _ALL_BRANCHES.get() or bool(near_pi.any()):
             # Evaluate at a harmless rotation elsewhere, so that autograd never meets 0/0 there.
             Rs = torch.where(near_pi[..., None, None], R, torch.diag(R.new_tensor([1.0, -1.0, -1.0])))
             cs = torch.where(near_pi, cos_th, -torch.ones_like(cos_th))

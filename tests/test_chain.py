@@ -379,3 +379,42 @@ def test_unknown_override_is_a_type_error_naming_it():
 def test_bad_parameter_values_raise_value_error(kw):
     with pytest.raises(ValueError):
         make_platform(**kw)
+
+
+# --- the traced single-input fast path -------------------------------------------------------
+def test_single_input_fast_path_equals_eager():
+    """residual() on one input goes through a TorchScript trace taken with every angle branch
+    evaluated; it must give the eager values for any configuration, near or far from closure."""
+    import ccrlib
+
+    model = ccrlib.make_platform()
+    q0 = ccrlib.solve_equilibrium(model, torch.zeros(4, dtype=torch.float64)).q
+    gen = torch.Generator().manual_seed(1)
+    scales = (0.0, 1e-6, 0.01, 0.3, 1.0, 3.0)     # closed, nearly closed, ..., far from closure
+    for k in range(36):
+        q = q0 + scales[k % 6] * torch.randn(16, dtype=torch.float64, generator=gen)
+        u = 5 * torch.randn(4, dtype=torch.float64, generator=gen)
+        model.fast_single_input = True
+        fast = model.residual(q, u)
+        model.fast_single_input = False
+        eager = model.residual(q, u)
+        assert not fast.requires_grad
+        torch.testing.assert_close(fast, eager, rtol=0, atol=1e-15 * (1 + eager.abs().max().item()))
+    # A straight configuration (all step angles zero) and one whose free-joint angle is near pi.
+    for q in (torch.zeros(16, dtype=torch.float64),
+              torch.cat([q0[:10], torch.tensor([0.0, 0.0, math.pi - 1e-6, 0.1, 0.2, 0.3], dtype=torch.float64)])):
+        model.fast_single_input = True
+        fast = model.residual(q, torch.ones(4, dtype=torch.float64))
+        model.fast_single_input = False
+        torch.testing.assert_close(fast, model.residual(q, torch.ones(4, dtype=torch.float64)), rtol=0, atol=1e-14)
+
+
+def test_fast_path_not_used_when_gradients_are_wanted():
+    import ccrlib
+
+    model = ccrlib.make_platform()
+    q = ccrlib.arch_guess(model).requires_grad_(True)
+    r = model.residual(q, torch.ones(4, dtype=torch.float64))
+    assert r.requires_grad
+    (g,) = torch.autograd.grad(r.sum(), q)
+    assert torch.isfinite(g).all()
