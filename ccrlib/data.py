@@ -201,9 +201,11 @@ def load_dataset(config: DatasetConfig, path: Path | None = None) -> Dataset:
 
 
 def load_or_generate(config: DatasetConfig, progress: bool = True) -> tuple[Dataset, bool]:
-    """The cached dataset of ``config`` if its file exists and checks out, else a new one (saved).
+    """The cached dataset of ``config`` if its file exists, else a newly generated one (saved).
 
-    Returns (dataset, reused). Stale partial files from interrupted runs are removed first.
+    Returns (dataset, reused). A cached file that is corrupted or does not match raises
+    :class:`DatasetError` naming it (delete it to regenerate); it is never served. Stale partial
+    files from interrupted runs are removed first.
     """
     path = config.path()
     for stale in path.parent.glob(path.stem + ".*.partial"):

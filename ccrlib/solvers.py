@@ -274,10 +274,13 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
     if q0 is None:
         x = predict(ref.x, torch.zeros(B, 4, dtype=_F64))
     elif isinstance(q0, EquilibriumSolution):
+        _check_start(q0.q, batch, "q0 (EquilibriumSolution)")
         x_from = torch.cat([q0.q.expand(*batch, n).reshape(-1, n), q0.lam.expand(*batch, nc).reshape(-1, nc)], -1)
         x = x_from.clone() if q0.u is None else predict(x_from, q0.u.expand(*batch, 4).reshape(-1, 4))
     else:
-        q_start = model._as_q(q0).expand(*batch, n).reshape(-1, n)
+        q0 = model._as_q(q0)
+        _check_start(q0, batch, "q0")
+        q_start = q0.expand(*batch, n).reshape(-1, n)
         with torch.no_grad():
             x = torch.cat([q_start, _least_squares_multipliers(model, q_start, u_flat)], dim=-1).clone()
     bar.set_postfix_str("simplified Newton")
@@ -328,6 +331,13 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
                       f"tol={tol:g}; see EquilibriumSolution.converged", RuntimeWarning, stacklevel=2)
     return EquilibriumSolution(x[:, :n].reshape(*batch, n), x[:, n:].reshape(*batch, nc), converged.reshape(batch),
                                Ep.reshape(batch), en.reshape(batch), iters.reshape(batch), u)
+
+
+def _check_start(q0: torch.Tensor, batch: tuple, name: str) -> None:
+    """A start must be one configuration (n,) or have the batch shape of u."""
+    if q0.ndim > 1 and q0.shape[:-1] != tuple(batch):
+        raise ValueError(f"{name} has batch shape {tuple(q0.shape[:-1])}, but u has {tuple(batch)}; "
+                         "give one start (n,) or one per input")
 
 
 def check_subset(model, x, u):
@@ -405,5 +415,6 @@ def solve_lm_baseline(model, u, q0=None, tol: float = 1e-12, max_nfev: int = 200
         msgs.append(res.message)
         if ok:
             prev = res.x.copy()
-    return BaselineResult(torch.tensor(np.array(out_q)), torch.tensor(acc), torch.tensor(En), torch.tensor(en),
-                          torch.tensor(nfev), torch.tensor(secs), msgs)
+    f64 = torch.float64
+    return BaselineResult(torch.tensor(np.array(out_q), dtype=f64), torch.tensor(acc), torch.tensor(En, dtype=f64),
+                          torch.tensor(en, dtype=f64), torch.tensor(nfev), torch.tensor(secs, dtype=f64), msgs)
