@@ -259,7 +259,7 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
     B = len(u_flat)
     iters = torch.zeros(B, dtype=torch.long)
     bar = tqdm(total=B, desc="equilibria", unit="input", disable=not progress, leave=False)
-    newton_tol = 0.1 * tol      # on the KKT norm, which bounds both ||E_phys|| and ||e||
+    newton_tol = tol            # on the KKT norm, which bounds both ||E_phys|| and ||e||
     ref = reference_equilibrium(model)
 
     def predict(x_from, u_from):
@@ -298,9 +298,7 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         bar.update(len(idx))
 
     def check(x):
-        with torch.no_grad():
-            E = model._residual(x[:, :n], u_flat)
-        return torch.linalg.vector_norm(E[:, :n], dim=-1), torch.linalg.vector_norm(E[:, n:], dim=-1)
+        return check_subset(model, x, u_flat)
 
     Ep, en = check(x)
     converged = (Ep < tol) & (en < tol)
@@ -344,7 +342,7 @@ def check_subset(model, x, u):
     """||E_phys|| and ||e|| of the paper's residual at x = [q; lambda] (B, n + n_c). Returns two (B,)."""
     n = model.n
     with torch.no_grad():
-        E = model._residual(x[:, :n], u)
+        E = model.residual(x[0, :n], u[0])[None] if len(x) == 1 else model._residual(x[:, :n], u)
     return torch.linalg.vector_norm(E[:, :n], dim=-1), torch.linalg.vector_norm(E[:, n:], dim=-1)
 
 
