@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ccrlib import make_platform, solve_equilibrium
+from ccrlib import arch_guess, make_platform, solve_equilibrium
 from ccrlib.benchmark import time_call
 from ccrlib.plots import plot_chain_3d, plot_chain_side, save_figure
 from ccrlib.profiles import get_profile
@@ -80,13 +80,13 @@ print(pd.DataFrame(B.numpy(), columns=["u1", "u2", "u3", "u4"]).round(6).loc[lam
 
 # %%
 u0 = torch.zeros(4, dtype=torch.float64)
-sol0 = solve_equilibrium(model, u0)
+sol0 = solve_equilibrium(model, u0, q0=arch_guess(model))
 q0 = sol0.q
 E0 = model.residual(q0, u0)
 markers0 = model.markers(q0)
 mirror = markers0[4:].clone()
 mirror[:, 0] = model.params.base_separation - mirror[:, 0]
-print(f"converged: {bool(sol0.converged)} in {int(sol0.iterations)} Newton steps")
+print(f"from the arch guess: converged {bool(sol0.converged)} in {int(sol0.iterations)} iterations")
 print(f"||E_phys|| = {E0[:16].norm():.2e}, ||e|| = {E0[16:].norm():.2e}")
 print(f"mirror asymmetry of the markers: {(markers0[:4] - mirror).abs().max():.2e} m")
 print(f"largest |y| of a marker: {markers0[:, 1].abs().max():.2e} m")
