@@ -37,6 +37,10 @@ class Profile:
         profile uses the paper's {-5, ..., 5}.
     :ivar solver_benchmark_inputs: how many of the 30 benchmark configurations notebook 02 times.
     :ivar solver_benchmark_repeats: repeats of each single-solve timing (notebook 02).
+    :ivar sweep_sizes, sweep_noise, sweep_seeds: the ANN-vs-PINN grid (notebook 03).
+    :ivar sweep_epochs: Adam epochs of every run (the paper's 500).
+    :ivar sweep_collocation: unlabelled collocation inputs of the "pinn+colloc" runs.
+    :ivar sweep_jobs: local joblib workers (one torch thread each).
     """
 
     name: str
@@ -46,6 +50,12 @@ class Profile:
     dataset_levels: tuple[float, ...]
     solver_benchmark_inputs: int
     solver_benchmark_repeats: int
+    sweep_sizes: tuple[int, ...]
+    sweep_noise: tuple[float, ...]
+    sweep_seeds: int
+    sweep_epochs: int
+    sweep_collocation: int
+    sweep_jobs: int
 
 
 _PROFILES: dict[str, Profile] = {
@@ -57,6 +67,12 @@ _PROFILES: dict[str, Profile] = {
         dataset_levels=tuple(float(v) for v in range(-5, 6)),
         solver_benchmark_inputs=30,
         solver_benchmark_repeats=5,
+        sweep_sizes=(28, 70, 140),
+        sweep_noise=(0.0, 0.25, 0.5),
+        sweep_seeds=5,
+        sweep_epochs=500,
+        sweep_collocation=128,
+        sweep_jobs=2,
     ),
     "smoke": Profile(
         name="smoke",
@@ -66,6 +82,12 @@ _PROFILES: dict[str, Profile] = {
         dataset_levels=(-5.0, -2.5, 0.0, 2.5, 5.0),
         solver_benchmark_inputs=3,
         solver_benchmark_repeats=1,
+        sweep_sizes=(28, 140),
+        sweep_noise=(0.0, 0.5),
+        sweep_seeds=2,
+        sweep_epochs=10,
+        sweep_collocation=32,
+        sweep_jobs=2,
     ),
 }
 
