@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 __all__ = ["NetworkConfig", "ShapeNetwork", "mlp", "save_model", "load_model", "ModelFileError",
-           "n_parameters"]
+           "n_parameters", "folded_network"]
 
 _F64 = torch.float64
 
@@ -124,6 +124,24 @@ class ShapeNetwork(nn.Module):
                               RuntimeWarning, stacklevel=2)
         with torch.inference_mode():
             return self.physical(u).clone()
+
+
+def folded_network(model: ShapeNetwork) -> nn.Sequential:
+    """The same map u -> q as ``model.physical`` with the normalisation folded into the first and
+    last layers (an exact affine composition): fewer operations for timing single predictions."""
+    layers = [m for m in model.net]
+    first, last = layers[0], layers[-1]
+    scale = 2 / (model.u_max - model.u_min)                       # u~ = scale * u + shift
+    shift = -scale * model.u_min - 1
+    f = nn.Linear(first.in_features, first.out_features, dtype=_F64)
+    l = nn.Linear(last.in_features, last.out_features, dtype=_F64)
+    with torch.no_grad():
+        f.weight.copy_(first.weight * scale)
+        f.bias.copy_(first.bias + first.weight @ shift)
+        l.weight.copy_(model.q_std[:, None] * last.weight)
+        l.bias.copy_(model.q_mean + model.q_std * last.bias)
+    out = nn.Sequential(f, *layers[1:-1], l) if len(layers) > 2 else nn.Sequential(f)
+    return out.eval().requires_grad_(False)
 
 
 def save_model(model: ShapeNetwork, path) -> Path:

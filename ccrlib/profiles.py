@@ -41,6 +41,9 @@ class Profile:
     :ivar sweep_epochs: Adam epochs of every run (the paper's 500).
     :ivar sweep_collocation: unlabelled collocation inputs of the "pinn+colloc" runs.
     :ivar sweep_jobs: local joblib workers (one torch thread each).
+    :ivar full_epochs, full_batch, full_physics_batch: the full-data PINN of notebook 04.
+    :ivar offgrid_inputs: random inputs between the grid points on which notebook 04 checks it.
+    :ivar pinn_timing: (warm-up runs, timed runs) per input of the PINN timing (the paper's 100, 500).
     """
 
     name: str
@@ -56,6 +59,11 @@ class Profile:
     sweep_epochs: int
     sweep_collocation: int
     sweep_jobs: int
+    full_epochs: int
+    full_batch: int
+    full_physics_batch: int
+    offgrid_inputs: int
+    pinn_timing: tuple[int, int]
 
 
 _PROFILES: dict[str, Profile] = {
@@ -73,6 +81,11 @@ _PROFILES: dict[str, Profile] = {
         sweep_epochs=500,
         sweep_collocation=128,
         sweep_jobs=2,
+        full_epochs=300,
+        full_batch=256,
+        full_physics_batch=32,
+        offgrid_inputs=500,
+        pinn_timing=(100, 500),
     ),
     "smoke": Profile(
         name="smoke",
@@ -88,6 +101,11 @@ _PROFILES: dict[str, Profile] = {
         sweep_epochs=10,
         sweep_collocation=32,
         sweep_jobs=2,
+        full_epochs=5,
+        full_batch=128,
+        full_physics_batch=16,
+        offgrid_inputs=20,
+        pinn_timing=(5, 20),
     ),
 }
 

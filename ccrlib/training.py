@@ -37,6 +37,9 @@ class TrainingConfig:
             "pinn+colloc"; the physics terms of every step are evaluated on the labelled inputs
             of the step and on all of them.
         seed: seeds the initialisation, the mini-batch order and the collocation draw.
+        physics_batch: evaluate the physics terms on this many samples of each mini-batch (its
+            first ones, in random order); None = all of them.
+        lr_final: if set, the learning rate decays exponentially from lr to lr_final over the epochs.
     """
 
     kind: str = "pinn"
@@ -46,6 +49,8 @@ class TrainingConfig:
     weights: tuple[float, float] | None = None
     n_collocation: int = 0
     seed: int = 0
+    physics_batch: int | None = None
+    lr_final: float | None = None
     network: NetworkConfig = NetworkConfig()
 
     def __post_init__(self):
@@ -107,11 +112,14 @@ class TrainingResult:
 
 
 def train_network(model, u: torch.Tensor, q: torch.Tensor, config: TrainingConfig,
-                  u_box: tuple[torch.Tensor, torch.Tensor] | None = None) -> TrainingResult:
+                  u_box: tuple[torch.Tensor, torch.Tensor] | None = None, validation=None,
+                  select_every: int = 10, progress: bool = False) -> TrainingResult:
     """Train a :class:`ShapeNetwork` on labelled (u, q) [N, physical q] with ``config``.
 
     The normalisation comes from the (possibly noisy) training labels, as in eqs. (20)-(21).
     ``u_box`` (u_min, u_max) bounds the collocation draw (default: the training range).
+    ``validation`` (u_val, q_val): every ``select_every`` epochs the relative l2 error on it is
+    recorded, and the network returned is the one with the lowest (model selection).
     """
     u = torch.as_tensor(u, dtype=_F64)
     q = torch.as_tensor(q, dtype=_F64)
@@ -129,10 +137,17 @@ def train_network(model, u: torch.Tensor, q: torch.Tensor, config: TrainingConfi
         lo, hi = u_box if u_box is not None else (net.u_min, net.u_max)
         u_col = lo + (hi - lo) * torch.rand(config.n_collocation, u.shape[1], dtype=_F64, generator=gen)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr)
-    history = {"data": [], "phys": [], "con": []}
+    sched = None
+    if config.lr_final is not None:
+        gamma = (config.lr_final / config.lr) ** (1 / max(1, config.epochs))
+        sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
+    history = {"data": [], "phys": [], "con": [], "validation": []}
+    best = (math.inf, None, -1)
     bs = config.batch_size or len(u)
     t0 = time.perf_counter()
-    for _ in range(config.epochs):
+    from tqdm.auto import tqdm
+
+    for epoch in tqdm(range(config.epochs), desc=f"training {config.kind}", disable=not progress, leave=False):
         order = torch.randperm(len(u), generator=gen) if bs < len(u) else torch.arange(len(u))
         sums = {"data": 0.0, "phys": 0.0, "con": 0.0}
         for i in range(0, len(u), bs):
@@ -140,7 +155,8 @@ def train_network(model, u: torch.Tensor, q: torch.Tensor, config: TrainingConfi
             opt.zero_grad(set_to_none=True)
             loss = l_data = data_loss(net, u[idx], q[idx])
             if physics:
-                u_phys = u[idx] if u_col is None else torch.cat([u[idx], u_col])
+                u_phys = u[idx][:config.physics_batch]
+                u_phys = u_phys if u_col is None else torch.cat([u_phys, u_col])
                 l_phys, l_con = physics_losses(model, net, u_phys)
                 loss = l_data + weights[0] * l_phys + weights[1] * l_con
                 sums["phys"] += l_phys.item() * len(idx)
@@ -148,8 +164,20 @@ def train_network(model, u: torch.Tensor, q: torch.Tensor, config: TrainingConfi
             sums["data"] += l_data.item() * len(idx)
             loss.backward()
             opt.step()
-        for k in history:
+        if sched is not None:
+            sched.step()
+        for k in ("data", "phys", "con"):
             history[k].append(sums[k] / len(u) if (physics or k == "data") else math.nan)
+        if validation is not None and ((epoch + 1) % select_every == 0 or epoch + 1 == config.epochs):
+            with torch.no_grad():
+                q_hat = net.physical(validation[0])
+            err = float(100 * torch.linalg.norm(q_hat - validation[1]) / torch.linalg.norm(validation[1]))
+            history["validation"].append((epoch + 1, err))
+            if err < best[0]:
+                best = (err, {k: v.clone() for k, v in net.state_dict().items()}, epoch + 1)
+    if best[1] is not None:
+        net.load_state_dict(best[1])
+        net.meta["selected_epoch"] = best[2]
     net.eval()
     net.meta.update({"weights": weights, "grad_norms": grad_norms})
     return TrainingResult(net, config, weights, grad_norms, history, time.perf_counter() - t0)

@@ -1,0 +1,200 @@
+# %% [markdown]
+# # 04 · The full-data PINN against iterative solvers (Table III)
+#
+# The paper's Sec. IV-C trains the PINN on the full simulated dataset and compares it, on 30
+# held-out configurations, with an iterative solver: the network is far faster and somewhat less
+# accurate. This chapter does the same with the study's own solvers added, and with a hybrid that
+# the paper does not have: the PINN's prediction refined by a few Newton steps, which should give
+# the solver's accuracy at close to the network's cost.
+#
+# Split (stated once, `ccrlib.data.split_indices`): a seeded 70 / 15 / 15 % partition of the
+# 11⁴ grid into training, validation (model selection) and test; the 30 benchmark inputs come from
+# the test part, which takes no part in training or selection.
+
+# %% tags=["parameters"]
+profile = None  # "full" or "smoke"; None -> $CCR_PROFILE, else "full"
+
+# %%
+import time
+import warnings
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import torch
+
+from ccrlib import make_platform, solve_equilibrium
+from ccrlib import paths
+from ccrlib.benchmark import time_call
+from ccrlib.data import benchmark_inputs, input_grid, load_or_generate, simulation_config, split_indices
+from ccrlib.metrics import evaluate_predictions, relative_l2, residual_norms
+from ccrlib.networks import folded_network, load_model, save_model
+from ccrlib.paper import paper_table
+from ccrlib.plots import save_figure
+from ccrlib.profiles import get_profile
+from ccrlib.solvers import solve_lm_baseline
+from ccrlib.tables import write_table
+from ccrlib.training import TrainingConfig, train_network
+
+P = get_profile(profile)
+torch.set_num_threads(2)
+model = make_platform()
+ds, _ = load_or_generate(simulation_config(P.dataset_levels), progress=True)
+u_all, q_all = torch.as_tensor(ds.u), torch.as_tensor(ds.q)
+split = split_indices(len(ds))
+print({k: len(v) for k, v in split.items()}, "of", len(ds), "inputs")
+
+# %% [markdown]
+# ## Training on the full dataset
+#
+# Mini-batches of the training split; the physics terms are evaluated on a part of each
+# mini-batch (their cost grows with the number of samples, their benefit does not need all of
+# them); the learning rate decays from 1e-3 to 1e-5; the network kept is the one with the lowest
+# validation error.
+
+# %%
+cfg = TrainingConfig(kind="pinn", epochs=P.full_epochs, batch_size=P.full_batch, physics_batch=P.full_physics_batch,
+                     lr=1e-3, lr_final=1e-5, seed=0)
+tr, va, te = (torch.as_tensor(split[k]) for k in ("train", "validation", "test"))
+result = train_network(model, u_all[tr], q_all[tr], cfg, validation=(u_all[va], q_all[va]),
+                       select_every=max(1, P.full_epochs // 30), progress=True)
+net = result.net
+net.meta.update({"platform": repr(model.params), "split": "split_indices(14641, (0.70, 0.15, 0.15), seed=0)",
+                 "dataset": ds.config.path().name})
+model_path = save_model(net, paths.models_dir() / "pinn_full.pt")
+print(f"trained in {result.seconds:.0f} s; weights lambda_phys = {result.weights[0]:.4g}, "
+      f"lambda_con = {result.weights[1]:.4g}; selected epoch {net.meta['selected_epoch']}")
+print("saved to", model_path.relative_to(paths.results_dir()))
+
+# %%
+fig, ax = plt.subplots(1, 2, figsize=(11, 3.4))
+ax[0].semilogy(result.history["data"], label="L_data")
+ax[0].semilogy(np.array(result.history["phys"]) * result.weights[0], label="λ_phys L_phys")
+ax[0].semilogy(np.array(result.history["con"]) * result.weights[1], label="λ_con L_con")
+ax[0].set_xlabel("epoch")
+ax[0].legend()
+ep, err = zip(*result.history["validation"])
+ax[1].semilogy(ep, err, "o-")
+ax[1].axhline(0.1597, color="r", ls="--", label="paper's test error (0.1597 %)")
+ax[1].set_xlabel("epoch")
+ax[1].set_ylabel("validation relative $\\ell_2$ error [%]")
+ax[1].legend()
+fig.tight_layout()
+save_figure(fig, "04_training")
+plt.show()
+
+# %% [markdown]
+# ## Accuracy on the test split and between the grid points
+#
+# Users query inputs anywhere in the box, not only on the 1 N grid, so the network is also checked
+# on random inputs whose equilibria are solved afresh.
+
+# %%
+reloaded = load_model(model_path)
+q_zero = q_all[int(torch.argmin(u_all.abs().sum(-1)))]
+with torch.no_grad():
+    q_test = reloaded.predict(u_all[te])
+assert torch.equal(q_test, net.predict(u_all[te])), "the saved model must predict what the trained one does"
+gen = torch.Generator().manual_seed(7)
+u_off = -5 + 10 * torch.rand(P.offgrid_inputs, 4, dtype=torch.float64, generator=gen)
+sol_off = solve_equilibrium(model, u_off)
+assert bool(sol_off.converged.all())
+acc = pd.DataFrame([
+    {"inputs": "test split (grid)", "count": len(te), **evaluate_predictions(model, q_test, q_all[te], u_all[te], q_zero)},
+    {"inputs": "random, between grid points", "count": len(u_off),
+     **evaluate_predictions(model, reloaded.predict(u_off), sol_off.q, u_off, q_zero)},
+])
+acc["paper's test rel_l2_pct"] = [0.1597, np.nan]
+write_table(acc, "04_pinn_accuracy")
+acc
+
+# %% [markdown]
+# ## The benchmark (Table III)
+#
+# On the 30 benchmark inputs, one input at a time:
+#
+# * **PINN** as the paper times it: 100 warm-up runs, then 500 timed forward evaluations per input
+#   on the CPU; the forward pass is the trained network with its normalisation folded into the first
+#   and last layers (the same function), replayed from a TorchScript trace. `predict()`, which also
+#   checks its input, is timed too;
+# * **the paper's solver**: LM with three-point finite differences (notebook 02);
+# * **our solver**, cold (from the model's cached zero-input equilibrium) and warm (from the
+#   equilibrium of a neighbouring grid input);
+# * **hybrid**: our solver started from the PINN's prediction.
+
+# %%
+bench = benchmark_inputs()
+k_b = P.solver_benchmark_inputs
+U_b = torch.as_tensor(bench["u"][:k_b])
+Q_ref = q_all[torch.as_tensor(bench["index"][:k_b])] if len(ds) == 14641 else solve_equilibrium(model, U_b).q
+warm_up, timed = P.pinn_timing
+fast = folded_network(net)
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    traced = torch.jit.trace(fast, (U_b[0],))
+
+
+def per_input_median(fn, inputs, warmup, repeats):
+    out = []
+    for x in inputs:
+        out.append(time_call(lambda: fn(x), repeats=repeats, warmup=warmup).median)
+    return float(np.median(out))
+
+
+with torch.inference_mode():
+    t_pinn = per_input_median(traced, U_b, warm_up, timed)
+    q_pinn = traced(U_b).clone()
+t_predict = per_input_median(lambda x: net.predict(x, warn=False), U_b, warm_up, timed)
+print(f"PINN forward: {t_pinn * 1e3:.4f} ms median; predict(): {t_predict * 1e3:.4f} ms")
+
+solve_equilibrium(model, torch.zeros(4, dtype=torch.float64))   # the model's cached reference
+neighbour_u = U_b - torch.sign(U_b) * (torch.abs(U_b) == torch.abs(U_b).max(dim=1, keepdim=True).values).double()
+neighbours = solve_equilibrium(model, neighbour_u)
+rows = {"cold": [], "warm": [], "hybrid": []}
+q_out = {"cold": [], "warm": [], "hybrid": []}
+for k in range(k_b):
+    nb = solve_equilibrium(model, neighbour_u[k])
+    for name, start in (("cold", None), ("warm", nb), ("hybrid", q_pinn[k])):
+        t = time_call(lambda: solve_equilibrium(model, U_b[k], q0=start), repeats=P.solver_benchmark_repeats, warmup=1)
+        rows[name].append(t.median)
+        q_out[name].append(solve_equilibrium(model, U_b[k], q0=start).q)
+lm = solve_lm_baseline(model, U_b, q0=neighbours.q[0])
+t0 = time.perf_counter()
+hybrid_batch = solve_equilibrium(model, U_b, q0=q_pinn)
+t_hybrid_batch = (time.perf_counter() - t0) / k_b
+
+
+def summarize(name, q, median_s):
+    Ep, en = residual_norms(model, q, U_b)
+    return {"method": name, "rel_l2_pct": relative_l2(q, Q_ref), "mean_E_phys": float(Ep.mean()),
+            "mean_e": float(en.mean()), "median_time_ms": 1e3 * median_s}
+
+
+table3 = pd.DataFrame([
+    summarize("PINN (forward pass)", q_pinn, t_pinn),
+    summarize("PINN (predict(), with input checks)", q_pinn, t_predict),
+    summarize("paper's LM solver (ours, faithful)", lm.q, float(lm.seconds.median())),
+    summarize("our solver, cold", torch.stack(q_out["cold"]), float(np.median(rows["cold"]))),
+    summarize("our solver, warm", torch.stack(q_out["warm"]), float(np.median(rows["warm"]))),
+    summarize("hybrid: PINN + our solver (one input)", torch.stack(q_out["hybrid"]), float(np.median(rows["hybrid"]))),
+    summarize("hybrid: PINN + our solver (batch, per input)", hybrid_batch.q, t_hybrid_batch),
+])
+paper3 = paper_table("table3").rename(columns=lambda c: f"paper: {c}" if c != "method" else "paper method")
+write_table(table3, "table3")
+write_table(paper3, "table3_paper")
+print(f"reference: our solver at tol 1e-10 (the dataset); {k_b} inputs")
+table3
+
+# %%
+paper3
+
+# %% [markdown]
+# ## Batched throughput
+
+# %%
+U_grid = u_all
+with torch.inference_mode():
+    t_batch = time_call(lambda: fast(U_grid), repeats=5, warmup=1)
+print(f"{len(U_grid)} predictions in {t_batch.median * 1e3:.1f} ms: {len(U_grid) / t_batch.median:,.0f} predictions per second")
+print(f"speed-up of the PINN forward pass over the paper's solver (ours): {table3.median_time_ms[2] / table3.median_time_ms[0]:,.0f}x; "
+      f"paper: {17974.2 / 0.1773:,.0f}x")
