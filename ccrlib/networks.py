@@ -123,7 +123,8 @@ class ShapeNetwork(nn.Module):
                               f"[{self.u_min.tolist()}, {self.u_max.tolist()}]: the network extrapolates",
                               RuntimeWarning, stacklevel=2)
         with torch.inference_mode():
-            return self.physical(u).clone()
+            out = self.physical(u)
+        return out.clone()          # out of inference mode: an ordinary tensor
 
 
 def folded_network(model: ShapeNetwork) -> nn.Sequential:
@@ -176,14 +177,14 @@ def load_model(path, expect: dict | None = None) -> ShapeNetwork:
         raise ModelFileError(f"{path}: not a readable model file ({exc})") from exc
     if not isinstance(blob, dict) or blob.get("format") != "ccrlib.ShapeNetwork/1":
         raise ModelFileError(f"{path}: not a ccrlib ShapeNetwork file")
-    cfg = blob["config"]
-    config = NetworkConfig(cfg["n_inputs"], cfg["n_outputs"], tuple(cfg["hidden"]), cfg["activation"])
-    sd = blob["state_dict"]
-    model = ShapeNetwork(config, sd["u_min"], sd["u_max"], sd["q_mean"], sd["q_std"], blob.get("meta"))
     try:
+        cfg = blob["config"]
+        config = NetworkConfig(cfg["n_inputs"], cfg["n_outputs"], tuple(cfg["hidden"]), cfg["activation"])
+        sd = blob["state_dict"]
+        model = ShapeNetwork(config, sd["u_min"], sd["u_max"], sd["q_mean"], sd["q_std"], blob.get("meta"))
         model.load_state_dict(sd)
-    except RuntimeError as exc:
-        raise ModelFileError(f"{path}: weights do not match the saved architecture ({exc})") from exc
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ModelFileError(f"{path}: incomplete or inconsistent model file ({type(exc).__name__}: {exc})") from exc
     for key, value in (expect or {}).items():
         if model.meta.get(key) != value:
             raise ModelFileError(f"{path}: meta {key!r} is {model.meta.get(key)!r}, expected {value!r}")

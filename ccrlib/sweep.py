@@ -45,12 +45,23 @@ def training_subset(n_total: int, n_data: int, seed: int) -> tuple[np.ndarray, n
 
 def run_task(task: SweepTask, u: np.ndarray, q: np.ndarray, model_overrides: dict | None = None,
              threads: int = 1) -> dict:
-    """Train and evaluate one network; returns a flat dict of the task, metrics and training facts."""
+    """Train and evaluate one network with ``threads`` torch threads (restored afterwards).
+
+    Returns a flat dict of the task, its metrics and training facts.
+    """
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _run_task(task, u, q, model_overrides)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _run_task(task: SweepTask, u, q, model_overrides) -> dict:
     from .metrics import evaluate_predictions
     from .platform import make_platform
     from .training import TrainingConfig, add_label_noise, train_network
 
-    torch.set_num_threads(threads)
     model = make_platform(**(model_overrides or {}))
     u_t, q_t = torch.tensor(np.asarray(u), dtype=torch.float64), torch.tensor(np.asarray(q), dtype=torch.float64)
     train, evaluate = training_subset(len(u_t), task.n_data, task.seed)

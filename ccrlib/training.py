@@ -155,7 +155,9 @@ def train_network(model, u: torch.Tensor, q: torch.Tensor, config: TrainingConfi
             opt.zero_grad(set_to_none=True)
             loss = l_data = data_loss(net, u[idx], q[idx])
             if physics:
-                u_phys = u[idx][:config.physics_batch]
+                sub = idx if config.physics_batch is None or bs < len(u) else \
+                    idx[torch.randperm(len(idx), generator=gen)]
+                u_phys = u[sub][:config.physics_batch]
                 u_phys = u_phys if u_col is None else torch.cat([u_phys, u_col])
                 l_phys, l_con = physics_losses(model, net, u_phys)
                 loss = l_data + weights[0] * l_phys + weights[1] * l_con
