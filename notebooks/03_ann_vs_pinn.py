@@ -119,6 +119,7 @@ for ax, m in zip(axes, ("rel_l2_pct", "mean_E_phys", "mean_e")):
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xticks(P.sweep_sizes, [str(s) for s in P.sweep_sizes])
+    ax.xaxis.set_minor_formatter(plt.NullFormatter())
     ax.set_xlabel("labelled samples $N_d$")
     ax.set_title(metrics[m], fontsize=10)
 axes[0].legend(fontsize=6.5, ncol=1)
@@ -179,7 +180,7 @@ view
 # %%
 absolute_view = summary.assign(
     noise=(100 * summary.eta).astype(int).astype(str) + "%",
-    **{"rel. l2 [%]": [pm(a, b) for a, b in zip(summary["rel_l2_pct mean"], summary["rel_l2_pct std"])],
+    **{"rel. l2 [%]": [f"{a:.4f} ± {b:.4f}" for a, b in zip(summary["rel_l2_pct mean"], summary["rel_l2_pct std"])],
        "response error [%]": [pm(a, b) for a, b in zip(summary["response_rel_pct mean"], summary["response_rel_pct std"])],
        "marker RMSE [mm]": [f"{a:.3f} ± {b:.3f}" for a, b in zip(summary["marker_rmse_mm mean"], summary["marker_rmse_mm std"])]},
 )[["n_data", "noise", "kind", "rel. l2 [%]", "response error [%]", "marker RMSE [mm]"]]
