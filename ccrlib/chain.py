@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from .bases import bending_basis
-from .lie import Ad, Ad_inv, Ad_inv_apply, all_branches, dexp, exp_se3, inv_se3, log_se3, rotation_y
+from .lie import Ad, Ad_inv, Ad_inv_apply, all_branches, inv_se3, log_se3, rotation_y
 from .platform import PlatformParameters
 from .rod import RodSection, RodStack, quadrature_grid
 

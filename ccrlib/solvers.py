@@ -259,7 +259,7 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
     B = len(u_flat)
     iters = torch.zeros(B, dtype=torch.long)
     bar = tqdm(total=B, desc="equilibria", unit="input", disable=not progress, leave=False)
-    newton_tol = tol            # on the KKT norm, which bounds both ||E_phys|| and ||e||
+    newton_tol = 0.1 * tol      # on the KKT norm, which bounds both ||E_phys|| and ||e||
     ref = reference_equilibrium(model)
 
     def predict(x_from, u_from):
