@@ -9,6 +9,7 @@ part of the saved model, so ``load_model(path).predict(u)`` needs nothing else.
 
 from __future__ import annotations
 
+import copy
 import os
 import tempfile
 import warnings
@@ -141,7 +142,8 @@ def folded_network(model: ShapeNetwork) -> nn.Sequential:
         f.bias.copy_(first.bias + first.weight @ shift)
         l.weight.copy_(model.q_std[:, None] * last.weight)
         l.bias.copy_(model.q_mean + model.q_std * last.bias)
-    out = nn.Sequential(f, *layers[1:-1], l) if len(layers) > 2 else nn.Sequential(f)
+    # The hidden layers are copied, so that changing the folded network never changes ``model``.
+    out = nn.Sequential(f, *copy.deepcopy(layers[1:-1]), l) if len(layers) > 2 else nn.Sequential(f)
     return out.eval().requires_grad_(False)
 
 

@@ -365,3 +365,20 @@ def test_constructor_copies_the_normalisation():
     net = ShapeNetwork(NetworkConfig(), **_args(u_min=u_min))
     u_min[0] = 100.0                                       # the caller's tensor changes afterwards
     assert float(net.u_min[0]) == float(U_MIN[0])
+
+
+def test_folded_network_is_the_same_map_and_independent_of_the_model():
+    """folded_network folds eqs. (20)-(21) into the first and last layers: same function, and
+    converting or editing it must leave the original network untouched."""
+    from ccrlib.networks import NetworkConfig, ShapeNetwork, folded_network
+
+    torch.manual_seed(3)
+    net = ShapeNetwork(NetworkConfig(), [-5.0, -4.0, -3.0, -2.0], [5.0, 4.0, 3.0, 2.0],
+                       torch.randn(16, dtype=torch.float64), torch.rand(16, dtype=torch.float64) + 0.1)
+    u = torch.rand(7, 4, dtype=torch.float64) * 8 - 4
+    folded = folded_network(net)
+    with torch.no_grad():
+        torch.testing.assert_close(folded(u), net.physical(u), rtol=0, atol=1e-13)
+        before = net.physical(u).clone()
+        folded.float()
+        torch.testing.assert_close(net.physical(u), before, rtol=0, atol=0)
