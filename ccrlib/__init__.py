@@ -7,9 +7,13 @@ The public face (shared/design/study.md)::
     model.residual(q, u)               # [E_phys; e], eq. (18)
     model.markers(q)                   # (..., 8, 3) marker positions [m]
     sol = solve_equilibrium(model, u)  # batched equilibrium solve
+    base = solve_lm_baseline(model, u) # the paper's LM solver
+    net = load_model("results/models/pinn_full.pt"); net.predict(u)
 """
 
+from .networks import load_model
 from .platform import PlatformParameters, make_platform
-from .solvers import EquilibriumSolution, arch_guess, solve_equilibrium
+from .solvers import EquilibriumSolution, arch_guess, solve_equilibrium, solve_lm_baseline
 
-__all__ = ["PlatformParameters", "make_platform", "solve_equilibrium", "EquilibriumSolution", "arch_guess"]
+__all__ = ["PlatformParameters", "make_platform", "solve_equilibrium", "EquilibriumSolution", "arch_guess",
+           "solve_lm_baseline", "load_model"]
