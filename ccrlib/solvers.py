@@ -207,6 +207,8 @@ def _chord(model, x, u, lu, tol, max_iter, progress=None):
     with torch.no_grad():
         F = model._kkt_residual(x[:, :n], x[:, n:], u)
         norm = torch.linalg.vector_norm(F, dim=-1)
+        if progress is not None:
+            progress.update(int((norm <= tol).sum()))
         for _ in range(max_iter):
             active = (norm > tol) & ~slow
             if not active.any():
@@ -284,9 +286,6 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         with torch.no_grad():
             x = torch.cat([q_start, _least_squares_multipliers(model, q_start, u_flat)], dim=-1).clone()
     bar.set_postfix_str("simplified Newton")
-    with torch.no_grad():
-        start = torch.linalg.vector_norm(model._kkt_residual(x[:, :n], x[:, n:], u_flat), dim=-1)
-    bar.update(int((start <= newton_tol).sum()))
     x, norm, iters, slow = _chord(model, x, u_flat, ref.lu, newton_tol, max_iter, bar)
     redo = norm > newton_tol
     bar.set_postfix_str("Newton")
