@@ -16,11 +16,13 @@ import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
+from scipy.special import expit
 from torch import nn
 
 __all__ = ["NetworkConfig", "ShapeNetwork", "mlp", "save_model", "load_model", "ModelFileError",
-           "n_parameters", "folded_network"]
+           "n_parameters", "folded_network", "FastPredictor", "fast_predictor"]
 
 _F64 = torch.float64
 
@@ -145,6 +147,102 @@ def folded_network(model: ShapeNetwork) -> nn.Sequential:
     # The hidden layers are copied, so that changing the folded network never changes ``model``.
     out = nn.Sequential(f, *copy.deepcopy(layers[1:-1]), l) if len(layers) > 2 else nn.Sequential(f)
     return out.eval().requires_grad_(False)
+
+
+class FastPredictor:
+    """Single-input prediction u (n_inputs,) [N] -> q (n_outputs,) in NumPy, for timing and real-time use.
+
+    The same map as ``model.predict`` (float64 throughout; equal to it within about 1e-15, the
+    tests require 1e-12), evaluated with as few NumPy calls as possible, because at this size
+    every call's fixed overhead (about 1 us here) costs more than its arithmetic:
+
+    * eqs. (20) and (21) are folded into the first and last layers (as in :func:`folded_network`);
+    * each bias is an extra weight column that multiplies a constant 1 kept at the end of the
+      layer's input buffer, so a layer is one ``np.dot`` into a preallocated buffer;
+    * tanh(a) = 2 expit(2 a) - 1: the factor 2 of the argument goes into the layer's weights and
+      the affine map 2 s - 1 into the next layer's, so the activation is one ``expit`` call
+      (NumPy's float64 tanh took 4.6 us for 128 values on the 2-core study machine, expit 1.8 us).
+
+    The weights are a snapshot: later changes to ``model`` do not reach the predictor. Calls with
+    one input reuse internal buffers, so one predictor must not be shared between threads.
+    Batches (..., n_inputs) are accepted too (a plain, allocating path). Inputs are not checked
+    for NaN or the training range (``predict`` does that); the shape is.
+    """
+
+    def __init__(self, model: ShapeNetwork):
+        act = model.config.activation
+        if act not in ("tanh", "relu"):
+            raise ValueError(f"FastPredictor supports tanh and relu networks, got activation {act!r}")
+        folded = [m for m in folded_network(model) if isinstance(m, nn.Linear)]
+        weights = [m.weight.detach().numpy().astype(np.float64) for m in folded]
+        biases = [m.bias.detach().numpy().astype(np.float64) for m in folded]
+        if act == "tanh":
+            for k in range(len(weights)):
+                if k > 0:        # its input is s = expit(2 a) of the layer before, with tanh(a) = 2 s - 1
+                    biases[k] = biases[k] - weights[k].sum(axis=1)
+                    weights[k] = 2.0 * weights[k]
+                if k < len(weights) - 1:        # its output goes through expit(2 a)
+                    weights[k], biases[k] = 2.0 * weights[k], 2.0 * biases[k]
+        self.activation = act
+        self.n_inputs, self.n_outputs = model.config.n_inputs, model.config.n_outputs
+        # (out, in + 1): the bias as the last column
+        self._w = [np.ascontiguousarray(np.hstack([w, b[:, None]])) for w, b in zip(weights, biases)]
+        self._wt = [np.ascontiguousarray(w[:, :-1].T) for w in self._w]      # (in, out), for batches
+        self._b = [np.ascontiguousarray(w[:, -1]) for w in self._w]
+        # One input buffer per layer, (in + 1,), its last entry the constant 1. Layer k writes its
+        # pre-activation straight into layer k+1's buffer and the activation works in place there.
+        self._x = [np.ones(w.shape[1]) for w in self._w]
+        views = [x[:-1] for x in self._x]
+        self._input = views[0]
+        # Bound ``ndarray.dot`` methods: they skip np.dot's __array_function__ dispatch (about 0.6 us
+        # of a 4 us call here).
+        self._steps = tuple((w.dot, x, v) for w, x, v in zip(self._w[:-1], self._x[:-1], views[1:]))
+        self._last = (self._w[-1].dot, self._x[-1])
+        self._act = expit if act == "tanh" else _relu_inplace
+        self._shape = (self.n_inputs,)
+
+    def __call__(self, u) -> np.ndarray:
+        """u (n_inputs,) or (..., n_inputs) [N] (array, list or tensor) -> a new array q (n_outputs,)
+        or (..., n_outputs)."""
+        if type(u) is not np.ndarray or u.shape != self._shape:
+            return self._other(u)
+        self._input[...] = u                            # also casts other numeric dtypes to float64
+        act = self._act
+        for dot, x, out in self._steps:
+            dot(x, out)
+            act(out, out)
+        dot, x = self._last
+        return dot(x)                                   # a new array
+
+    def _other(self, u) -> np.ndarray:
+        """Inputs that are not a float array of shape (n_inputs,): tensors, lists, batches."""
+        if isinstance(u, torch.Tensor):
+            u = u.detach().cpu().numpy()
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape == self._shape:
+            return self(u)
+        return self._batch(u)
+
+    def _batch(self, u: np.ndarray) -> np.ndarray:
+        if u.ndim == 0 or u.shape[-1] != self.n_inputs:
+            raise ValueError(f"u must have shape (..., {self.n_inputs}), got {tuple(u.shape)}")
+        x = u.reshape(-1, self.n_inputs)
+        for k in range(len(self._w) - 1):
+            a = x @ self._wt[k] + self._b[k]
+            x = self._act(a, a)
+        out = x @ self._wt[-1] + self._b[-1]
+        return out.reshape(*u.shape[:-1], self.n_outputs)
+
+
+def _relu_inplace(x: np.ndarray, out: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 0.0, out=out)
+
+
+def fast_predictor(model: ShapeNetwork) -> FastPredictor:
+    """A :class:`FastPredictor` of ``model``: a callable u (4,) [N] -> q (16,) NumPy array, the same
+    numbers as ``model.predict(u)`` (float64) at about a quarter of a traced torch module's time
+    (benchmarks/network_speed.py)."""
+    return FastPredictor(model)
 
 
 def save_model(model: ShapeNetwork, path) -> Path:

@@ -28,7 +28,7 @@ from ccrlib import paths
 from ccrlib.benchmark import time_call
 from ccrlib.data import benchmark_inputs, input_grid, load_or_generate, simulation_config, split_indices
 from ccrlib.metrics import evaluate_predictions, relative_l2, residual_norms
-from ccrlib.networks import folded_network, load_model, save_model
+from ccrlib.networks import fast_predictor, folded_network, load_model, save_model
 from ccrlib.paper import paper_table
 from ccrlib.plots import save_figure
 from ccrlib.profiles import get_profile
@@ -114,9 +114,9 @@ acc
 # On the 30 benchmark inputs, one input at a time:
 #
 # * **PINN** as the paper times it: 100 warm-up runs, then 500 timed forward evaluations per input
-#   on the CPU; the forward pass is the trained network with its normalisation folded into the first
-#   and last layers (the same function), replayed from a TorchScript trace. `predict()`, which also
-#   checks its input, is timed too;
+#   on the CPU; the forward pass is the trained network evaluated in NumPy, float64, with its
+#   normalisation folded into the first and last layers (`ccrlib.networks.fast_predictor`: the same
+#   function, equal to `predict()` within 1e-12). `predict()`, which also checks its input, is timed too;
 # * **the paper's solver**: LM with three-point finite differences (notebook 02);
 # * **our solver**, cold (from the model's cached zero-input equilibrium) and warm (from the
 #   equilibrium of a neighbouring grid input);
@@ -128,10 +128,8 @@ k_b = P.solver_benchmark_inputs
 U_b = torch.as_tensor(bench["u"][:k_b])
 Q_ref = q_all[torch.as_tensor(bench["index"][:k_b])] if len(ds) == 14641 else solve_equilibrium(model, U_b).q
 warm_up, timed = P.pinn_timing
-fast = folded_network(net)
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore")
-    traced = torch.jit.trace(fast, (U_b[0],))
+fast = folded_network(net)                 # torch, for the batched throughput below
+predictor = fast_predictor(net)            # NumPy, one input at a time
 
 
 def per_input_median(fn, inputs, warmup, repeats):
@@ -141,9 +139,9 @@ def per_input_median(fn, inputs, warmup, repeats):
     return float(np.median(out))
 
 
-with torch.inference_mode():
-    t_pinn = per_input_median(traced, U_b, warm_up, timed)
-    q_pinn = traced(U_b).clone()
+t_pinn = per_input_median(predictor, U_b.numpy(), warm_up, timed)
+q_pinn = torch.from_numpy(np.stack([predictor(x) for x in U_b.numpy()]))
+assert torch.allclose(q_pinn, net.predict(U_b, warn=False), rtol=0, atol=1e-12)
 t_predict = per_input_median(lambda x: net.predict(x, warn=False), U_b, warm_up, timed)
 print(f"PINN forward: {t_pinn * 1e3:.4f} ms median; predict(): {t_predict * 1e3:.4f} ms")
 

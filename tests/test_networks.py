@@ -11,6 +11,7 @@ import math
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
@@ -382,3 +383,79 @@ def test_folded_network_is_the_same_map_and_independent_of_the_model():
         before = net.physical(u).clone()
         folded.float()
         torch.testing.assert_close(net.physical(u), before, rtol=0, atol=0)
+
+
+# =============================================================================================
+# fast_predictor (the NumPy single-input path timed in notebook 04)
+# =============================================================================================
+
+def _trained_looking_net(activation="tanh", seed=3):
+    """A network with made-up normalisation and weights large enough to saturate some units."""
+    torch.manual_seed(seed)
+    net = ShapeNetwork(NetworkConfig(activation=activation), U_MIN, U_MAX, Q_MEAN, Q_STD)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(3.0)                          # pre-activations up to about +-20: tanh saturates
+    return net.eval()
+
+
+def test_fast_predictor_equals_predict_for_single_inputs():
+    from ccrlib.networks import fast_predictor
+
+    net = _trained_looking_net()
+    fast = fast_predictor(net)
+    u = torch.cat([inputs_in_range(40), U_MIN[None], U_MAX[None], (U_MAX + 2.0)[None]])   # one outside
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ref = net.predict(u).numpy()
+    outs = []
+    for k in range(len(u)):
+        out = fast(u[k].numpy())
+        assert isinstance(out, np.ndarray) and out.shape == (16,) and out.dtype == np.float64
+        outs.append(out)
+    np.testing.assert_allclose(np.stack(outs), ref, rtol=0, atol=1e-12)
+    # a fresh array each call: the previous result is not overwritten by the next call
+    first = fast(u[0].numpy())
+    kept = first.copy()
+    fast(u[1].numpy())
+    assert np.array_equal(first, kept)
+    # the same numbers from tensors, lists and other float dtypes
+    np.testing.assert_allclose(fast(u[2]), ref[2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast(u[2].tolist()), ref[2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast(u[2].requires_grad_()), ref[2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast(np.asarray([1, -2, 1, 3])), net.predict([1.0, -2.0, 1.0, 3.0]).numpy(),
+                               rtol=0, atol=1e-12)
+
+
+def test_fast_predictor_batches_and_relu_and_snapshot():
+    from ccrlib.networks import fast_predictor
+
+    for activation in ("tanh", "relu"):
+        net = _trained_looking_net(activation)
+        fast = fast_predictor(net)
+        u = inputs_in_range(12)
+        ref = net.predict(u).numpy()
+        np.testing.assert_allclose(fast(u.numpy()), ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fast(u.numpy().reshape(3, 4, 4)), ref.reshape(3, 4, 16), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.stack([fast(x) for x in u.numpy()]), ref, rtol=0, atol=1e-12)
+    # a snapshot: editing the network afterwards changes neither the predictor nor vice versa
+    net = _trained_looking_net()
+    fast = fast_predictor(net)
+    x = inputs_in_range(1)[0].numpy()
+    before = fast(x)
+    with torch.no_grad():
+        net.net[0].bias.add_(1.0)
+    np.testing.assert_array_equal(fast(x), before)
+    assert np.abs(net.predict(torch.as_tensor(x)).numpy() - before).max() > 1e-6
+
+
+def test_fast_predictor_rejects_wrong_shapes_and_unsupported_activations():
+    from ccrlib.networks import fast_predictor
+
+    fast = fast_predictor(make_net())
+    for bad in (np.zeros(3), np.zeros(5), np.zeros((2, 5)), np.float64(1.0)):
+        with pytest.raises(ValueError, match=r"\bu\b"):
+            fast(bad)
+    torch.manual_seed(0)
+    with pytest.raises(ValueError, match="activation"):
+        fast_predictor(ShapeNetwork(NetworkConfig(activation="gelu"), U_MIN, U_MAX, Q_MEAN, Q_STD))
