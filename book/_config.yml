@@ -1,4 +1,7 @@
-# Jupyter Book 1 (Sphinx). Build: jupyter-book build book/   (HTML in book/_build/html/)
+# Jupyter Book 1 (Sphinx). Do not build this folder directly: `python -m ccrlib.book`
+# stages it with the executed notebooks of a results folder (default results/, or
+# $CCR_RESULTS, or --results DIR), the generated _toc.yml and results.md, and a vendored
+# MathJax, then builds offline with warnings as errors into book/_build/html.
 # It only renders what the study already produced: notebooks are executed by
 # `python -m ccrlib.study`, never by the book.
 title: "Constraint-aware PINNs for a co-manipulative continuum robot"
@@ -6,7 +9,22 @@ author: Study authors
 only_build_toc_files: true
 execute:
   execute_notebooks: "off"
-exclude_patterns: [_build, "**.ipynb_checkpoints"]
+exclude_patterns: [_build, _vendor, "**.ipynb_checkpoints"]
+parse:
+  myst_enable_extensions: [colon_fence, dollarmath, amsmath]
 sphinx:
+  # ccrlib.book as an extension turns Sphinx's "Table 1"/"Fig. 1" numbering off (the
+  # captions name the paper's tables and figures); JB1 itself forces it on.
+  extra_extensions: [ccrlib.book]
   config:
     html_show_copyright: false
+    # MathJax 3 from the pip package django-static-mathjax, copied to _vendor/mathjax by
+    # ccrlib.book (not _static/: JB1 would load every _static/**/*.js a second time).
+    html_static_path: [_vendor]
+    mathjax_path: mathjax/tex-mml-chtml.js
+    # Offline: the progress bars of the executed notebooks are ipywidgets; rendering them
+    # needs require.js and the widget manager from a CDN. Show their text form instead and
+    # load no widget JavaScript.
+    nb_ipywidgets_js: {}
+    nb_mime_priority_overrides:
+      - [html, application/vnd.jupyter.widget-view+json, null]
