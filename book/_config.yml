@@ -22,9 +22,9 @@ sphinx:
     # ccrlib.book (not _static/: JB1 would load every _static/**/*.js a second time).
     html_static_path: [_vendor]
     mathjax_path: mathjax/tex-mml-chtml.js
-    # Offline: the progress bars of the executed notebooks are ipywidgets; rendering them
-    # needs require.js and the widget manager from a CDN. Show their text form instead and
-    # load no widget JavaScript.
+    # Offline: the progress bars of the executed notebooks are ipywidgets, which would need
+    # require.js and the widget manager from a CDN. ccrlib.book drops them from the staged
+    # notebooks; should any widget remain, show its text form and load no widget JavaScript.
     nb_ipywidgets_js: {}
     nb_mime_priority_overrides:
       - [html, application/vnd.jupyter.widget-view+json, null]

@@ -589,6 +589,26 @@ def _index_page(results: Path, present: Sequence[str]) -> str:
     return text.replace(marker, block)
 
 
+WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+
+
+def _copy_notebook(source: Path, target: Path) -> None:
+    """Copy an executed notebook for the book, without its ipywidget outputs.
+
+    Those are the tqdm progress bars: a static page can show only their text form, which
+    is the bar's *initial* state ("0/14641"), so they are dropped along with the widget state.
+    Everything else (code, text, images, tables) is copied unchanged.
+    """
+    import nbformat
+
+    nb = nbformat.read(source, as_version=4)
+    for cell in nb.cells:
+        if cell.get("cell_type") == "code":
+            cell["outputs"] = [o for o in cell.get("outputs", []) if WIDGET_VIEW not in o.get("data", {})]
+    nb.metadata.pop("widgets", None)
+    nbformat.write(nb, target)
+
+
 def stage(results: str | os.PathLike[str] | None = None, source: str | os.PathLike[str] | None = None) -> Path:
     """Assemble the book's Sphinx source for ``results`` into ``source`` (recreated).
 
@@ -612,7 +632,7 @@ def stage(results: str | os.PathLike[str] | None = None, source: str | os.PathLi
     (src / "index.md").write_text(_index_page(res, present), encoding="utf-8")
     (src / "notebooks").mkdir()
     for n in present:
-        shutil.copy2(nb_dir / f"{n}.ipynb", src / "notebooks" / f"{n}.ipynb")
+        _copy_notebook(nb_dir / f"{n}.ipynb", src / "notebooks" / f"{n}.ipynb")
     write_toc(present, src / "_toc.yml")
     write_results_page(res, src / "results.md")
     mj = vendored_mathjax()

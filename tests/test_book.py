@@ -145,6 +145,7 @@ def test_book_loads_nothing_from_the_network(html: Path) -> None:
         text = page.read_text(encoding="utf-8")
         hits = remote.findall(text)
         assert not hits, f"{page.relative_to(html)} loads remote assets: {hits[:3]}"
+        assert "widget-state+json" not in text, f"{page.relative_to(html)} embeds ipywidget state"
     assert (html / "_static" / "mathjax" / "tex-mml-chtml.js").is_file()
     assert 'src="_static/mathjax/tex-mml-chtml.js' in (html / "results.html").read_text(encoding="utf-8")
 
