@@ -40,6 +40,9 @@ class Profile:
     :ivar sweep_sizes, sweep_noise, sweep_seeds: the ANN-vs-PINN grid (notebook 03).
     :ivar sweep_epochs: Adam epochs of every run (the paper's 500).
     :ivar sweep_collocation: unlabelled collocation inputs of the "pinn+colloc" runs.
+    :ivar sweep_collocation_batch: of those, how many a training step evaluates the physics at
+        (a fresh random subset each step, weighted to an unbiased estimate of the loss over all;
+        ``TrainingConfig.collocation_batch``); ``None`` = all of them every step.
     :ivar sweep_jobs: local joblib workers (one torch thread each).
     :ivar full_epochs, full_batch, full_physics_batch: the full-data PINN of notebook 04.
     :ivar offgrid_inputs: random inputs between the grid points on which notebook 04 checks it.
@@ -58,6 +61,7 @@ class Profile:
     sweep_seeds: int
     sweep_epochs: int
     sweep_collocation: int
+    sweep_collocation_batch: int | None
     sweep_jobs: int
     full_epochs: int
     full_batch: int
@@ -80,6 +84,7 @@ _PROFILES: dict[str, Profile] = {
         sweep_seeds=5,
         sweep_epochs=500,
         sweep_collocation=128,
+        sweep_collocation_batch=32,
         sweep_jobs=2,
         full_epochs=300,
         full_batch=256,
@@ -100,6 +105,7 @@ _PROFILES: dict[str, Profile] = {
         sweep_seeds=2,
         sweep_epochs=10,
         sweep_collocation=32,
+        sweep_collocation_batch=8,
         sweep_jobs=2,
         full_epochs=5,
         full_batch=128,

@@ -27,7 +27,11 @@ __all__ = ["SweepTask", "training_subset", "run_task", "run_sweep"]
 
 @dataclass(frozen=True)
 class SweepTask:
-    """One training run of the sweep. ``kind``: "ann", "pinn" or "pinn+colloc"."""
+    """One training run of the sweep. ``kind``: "ann", "pinn" or "pinn+colloc".
+
+    ``n_collocation`` and ``collocation_batch`` go to :class:`ccrlib.training.TrainingConfig`
+    (collocation inputs, and how many of them each step evaluates; None = all).
+    """
 
     kind: str
     n_data: int
@@ -35,6 +39,7 @@ class SweepTask:
     seed: int
     epochs: int = 500
     n_collocation: int = 0
+    collocation_batch: int | None = None
 
 
 def training_subset(n_total: int, n_data: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -69,7 +74,8 @@ def _run_task(task: SweepTask, u, q, model_overrides) -> dict:
     if task.eta > 0:
         gen = torch.Generator().manual_seed(20_000 + 1000 * task.seed + int(round(100 * task.eta)))
         labels = add_label_noise(labels, task.eta, gen)
-    cfg = TrainingConfig(kind=task.kind, epochs=task.epochs, seed=task.seed, n_collocation=task.n_collocation)
+    cfg = TrainingConfig(kind=task.kind, epochs=task.epochs, seed=task.seed, n_collocation=task.n_collocation,
+                         collocation_batch=task.collocation_batch)
     box = (u_t.min(0).values, u_t.max(0).values)
     result = train_network(model, u_t[train], labels, cfg, u_box=box)
     q_zero = q_t[int(torch.argmin(u_t.abs().sum(-1)))]

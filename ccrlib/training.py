@@ -17,8 +17,8 @@ import torch
 
 from .networks import NetworkConfig, ShapeNetwork
 
-__all__ = ["TrainingConfig", "data_loss", "physics_losses", "gradient_norms", "balanced_weights",
-           "add_label_noise", "train_network", "TrainingResult"]
+__all__ = ["TrainingConfig", "data_loss", "physics_losses", "physics_terms", "gradient_norms",
+           "balanced_weights", "add_label_noise", "train_network", "TrainingResult"]
 
 _F64 = torch.float64
 
@@ -35,7 +35,12 @@ class TrainingConfig:
         weights: (lambda_phys, lambda_con); None = gradient-norm balancing at initialisation (eq. 30).
         n_collocation: unlabelled inputs drawn once, uniformly from the input box, for
             "pinn+colloc"; the physics terms of every step are evaluated on the labelled inputs
-            of the step and on all of them.
+            of the step and on the collocation inputs (all of them, or see collocation_batch).
+        collocation_batch: if set (and smaller than n_collocation), each step evaluates the physics
+            terms at a fresh random subset of this many collocation inputs instead of all of them,
+            weighted by n_collocation / collocation_batch: an unbiased estimate of the same L_phys
+            and L_con (the mean over the labelled and all collocation inputs), at a fraction of
+            the cost. None = all collocation inputs every step.
         seed: seeds the initialisation, the mini-batch order and the collocation draw.
         physics_batch: evaluate the physics terms on this many samples of each mini-batch (its
             first ones, in random order); None = all of them.
@@ -48,6 +53,7 @@ class TrainingConfig:
     batch_size: int | None = None
     weights: tuple[float, float] | None = None
     n_collocation: int = 0
+    collocation_batch: int | None = None
     seed: int = 0
     physics_batch: int | None = None
     lr_final: float | None = None
@@ -58,6 +64,8 @@ class TrainingConfig:
             raise ValueError(f"kind must be 'ann', 'pinn' or 'pinn+colloc', got {self.kind!r}")
         if self.kind == "pinn+colloc" and self.n_collocation <= 0:
             raise ValueError("kind 'pinn+colloc' needs n_collocation > 0")
+        if self.collocation_batch is not None and self.collocation_batch <= 0:
+            raise ValueError(f"collocation_batch must be positive or None, got {self.collocation_batch}")
 
 
 # eq. (24)
@@ -69,8 +77,22 @@ def data_loss(net: ShapeNetwork, u: torch.Tensor, q: torch.Tensor) -> torch.Tens
 # eqs. (25), (26)
 def physics_losses(model, net: ShapeNetwork, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """L_phys = 1/(N n) sum ||E_phys(q_hat, u)||^2 and L_con = 1/(N n_c) sum ||e(q_hat)||^2."""
-    E = model._residual(net.physical(u), u)
-    return (E[:, :model.n] ** 2).mean(), (E[:, model.n:] ** 2).mean()
+    return physics_terms(model, net.physical(u), u)
+
+
+def physics_terms(model, q_hat: torch.Tensor, u: torch.Tensor,
+                  weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """L_phys and L_con of predictions q_hat (N, n) at inputs u (N, 4) [N], as in :func:`physics_losses`.
+
+    ``weights`` (N,), optional: per-sample weights w_j, giving sum_j w_j ||E_j||^2 / (n sum_j w_j)
+    (the collocation subset of ``TrainingConfig.collocation_batch``); None = the plain mean.
+    """
+    E2 = model._residual(q_hat, u) ** 2
+    phys, con = E2[:, :model.n], E2[:, model.n:]
+    if weights is None:
+        return phys.mean(), con.mean()
+    total = weights.sum()
+    return (weights @ phys).sum() / (total * model.n), (weights @ con).sum() / (total * model.n_c)
 
 
 def gradient_norms(model, net: ShapeNetwork, u: torch.Tensor, q: torch.Tensor) -> dict[str, float]:
@@ -136,7 +158,10 @@ def train_network(model, u: torch.Tensor, q: torch.Tensor, config: TrainingConfi
     if config.kind == "pinn+colloc":
         lo, hi = u_box if u_box is not None else (net.u_min, net.u_max)
         u_col = lo + (hi - lo) * torch.rand(config.n_collocation, u.shape[1], dtype=_F64, generator=gen)
-    opt = torch.optim.Adam(net.parameters(), lr=config.lr)
+    n_col = 0 if u_col is None else len(u_col)
+    col_batch = n_col if config.collocation_batch is None else min(config.collocation_batch, n_col)
+    # Fused Adam: the same update as the default per-parameter loop (to rounding), in one kernel.
+    opt = torch.optim.Adam(net.parameters(), lr=config.lr, fused=True)
     sched = None
     if config.lr_final is not None:
         gamma = (config.lr_final / config.lr) ** (1 / max(1, config.epochs))
@@ -144,26 +169,53 @@ def train_network(model, u: torch.Tensor, q: torch.Tensor, config: TrainingConfi
     history = {"data": [], "phys": [], "con": [], "validation": []}
     best = (math.inf, None, -1)
     bs = config.batch_size or len(u)
+    full_batch = bs >= len(u)
+    # The normalisation is fixed during training, so the scaled inputs (eq. 20) and standardised
+    # labels (eq. 21) are computed once, not at every step.
+    with torch.no_grad():
+        x_lab, z_lab = net.scale_inputs(u), net.standardize(q)
+        x_col = None if u_col is None else net.scale_inputs(u_col)
     t0 = time.perf_counter()
     from tqdm.auto import tqdm
 
     for epoch in tqdm(range(config.epochs), desc=f"training {config.kind}", disable=not progress, leave=False):
-        order = torch.randperm(len(u), generator=gen) if bs < len(u) else torch.arange(len(u))
+        order = torch.randperm(len(u), generator=gen) if not full_batch else None
         sums = {"data": 0.0, "phys": 0.0, "con": 0.0}
         for i in range(0, len(u), bs):
-            idx = order[i:i + bs]
+            idx = order[i:i + bs] if order is not None else None
+            x_b, z_b, u_b = (x_lab, z_lab, u) if idx is None else (x_lab[idx], z_lab[idx], u[idx])
+            n_b = len(x_b)
             opt.zero_grad(set_to_none=True)
-            loss = l_data = data_loss(net, u[idx], q[idx])
-            if physics:
-                sub = idx if config.physics_batch is None or bs < len(u) else \
-                    idx[torch.randperm(len(idx), generator=gen)]
-                u_phys = u[sub][:config.physics_batch]
-                u_phys = u_phys if u_col is None else torch.cat([u_phys, u_col])
-                l_phys, l_con = physics_losses(model, net, u_phys)
+            if not physics:
+                loss = l_data = ((net(x_b) - z_b) ** 2).mean()                  # eq. (24)
+            else:
+                # Physics at the step's labelled inputs (or the first physics_batch of them, in
+                # random order) and at the collocation inputs (all, or a fresh subset).
+                pos = None
+                if config.physics_batch is not None:
+                    pos = torch.arange(n_b) if not full_batch else torch.randperm(n_b, generator=gen)
+                    pos = pos[:config.physics_batch]
+                col = None
+                if 0 < col_batch < n_col:
+                    col = torch.randperm(n_col, generator=gen)[:col_batch]
+                # One forward pass of the network for the data term and the physics terms.
+                x_in = [x_b] if x_col is None else [x_b, x_col if col is None else x_col[col]]
+                z_all = net(torch.cat(x_in)) if len(x_in) > 1 else net(x_b)
+                z_hat = z_all[:n_b]
+                l_data = ((z_hat - z_b) ** 2).mean()                              # eq. (24)
+                z_phys, u_phys = (z_hat, u_b) if pos is None else (z_hat[pos], u_b[pos])
+                if x_col is not None:
+                    z_phys = torch.cat([z_phys, z_all[n_b:]])
+                    u_phys = torch.cat([u_phys, u_col if col is None else u_col[col]])
+                w = None
+                if col is not None:             # each subset input stands for n_col / col_batch of them
+                    w = torch.ones(len(u_phys), dtype=_F64)
+                    w[-col_batch:] = n_col / col_batch
+                l_phys, l_con = physics_terms(model, net.destandardize(z_phys), u_phys, w)
                 loss = l_data + weights[0] * l_phys + weights[1] * l_con
-                sums["phys"] += l_phys.item() * len(idx)
-                sums["con"] += l_con.item() * len(idx)
-            sums["data"] += l_data.item() * len(idx)
+                sums["phys"] += l_phys.item() * n_b
+                sums["con"] += l_con.item() * n_b
+            sums["data"] += l_data.item() * n_b
             loss.backward()
             opt.step()
         if sched is not None:

@@ -10,7 +10,9 @@
 # * the error relative to the *response* q − q(u = 0): the zero-input arch dominates q, so the
 #   paper's relative error can look small while the tendons' effect is predicted poorly;
 # * a PINN whose physics terms are also evaluated at unlabelled collocation inputs drawn from the
-#   input box: physics needs no labels.
+#   input box: physics needs no labels. Each training step evaluates them at a fresh random subset
+#   of the collocation inputs (`P.sweep_collocation_batch` of `P.sweep_collocation`), weighted so
+#   that the loss is an unbiased estimate of the loss over all of them, at about half the cost.
 #
 # Metric definitions are in `ccrlib/metrics.py`: relative ℓ2 error = 100 ‖Q̂ − Q‖_F / ‖Q‖_F over the
 # evaluation set (all inputs not used for training, noise-free).
@@ -43,7 +45,7 @@ model = make_platform()
 ds, reused = load_or_generate(simulation_config(P.dataset_levels), progress=True)
 print(f"profile {P.name}: {len(ds)} simulated equilibria ({'cached' if reused else 'generated'})")
 print(f"sizes {P.sweep_sizes}, noise {P.sweep_noise}, {P.sweep_seeds} seeds, {P.sweep_epochs} epochs, "
-      f"{P.sweep_collocation} collocation inputs, {P.sweep_jobs} workers")
+      f"{P.sweep_collocation} collocation inputs ({P.sweep_collocation_batch} per step), {P.sweep_jobs} workers")
 
 # %% [markdown]
 # ## The network and the loss weights
@@ -82,7 +84,8 @@ weights
 
 # %%
 tasks = [SweepTask(kind, n, eta, seed, epochs=P.sweep_epochs,
-                   n_collocation=P.sweep_collocation if kind == "pinn+colloc" else 0)
+                   n_collocation=P.sweep_collocation if kind == "pinn+colloc" else 0,
+                   collocation_batch=P.sweep_collocation_batch if kind == "pinn+colloc" else None)
          for n, eta, seed, kind in itertools.product(P.sweep_sizes, P.sweep_noise, range(P.sweep_seeds),
                                                      ("ann", "pinn", "pinn+colloc"))]
 t0 = time.perf_counter()

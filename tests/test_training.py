@@ -331,8 +331,12 @@ def test_one_epoch_is_one_adam_step_on_the_papers_loss(train28, kind):
         assert res.history["con"][0] == pytest.approx(float(l_con.detach()), rel=1e-10)
     assert res.history["data"][0] == pytest.approx(float(hand_data_loss(net0, u, q).detach()), rel=1e-10)
     expected = hand_adam_first_step(net0, loss)
+    # Each parameter moves by about lr = 1e-3. The tolerance is 1e-13, not 1e-15: train_network
+    # backpropagates the summed loss through one forward pass, the reference through two, so a
+    # gradient component that cancels to ~eps (a few 1e-8, from terms ~1e-3) differs in its last
+    # digits, and Adam's g / (|g| + eps) turns that into a few 1e-15 of that parameter's step.
     for p, ref in zip(res.net.parameters(), expected):
-        torch.testing.assert_close(p.detach(), ref, rtol=0, atol=1e-15)
+        torch.testing.assert_close(p.detach(), ref, rtol=0, atol=1e-13)
 
 
 def test_pinn_with_zero_weights_trains_like_the_ann(train28):
@@ -377,13 +381,14 @@ def test_physics_batch_uses_a_random_part_of_each_mini_batch(train28, monkeypatc
     first ones, in random order" (TrainingConfig's docstring), so not the same samples every epoch."""
     model, u, q, _, _ = train28
     calls = []
-    real = ccrlib.training.physics_losses
+    real = ccrlib.training.physics_terms
 
-    def spy(model_, net, u_phys):
+    def spy(model_, q_hat, u_phys, weights=None):
+        assert weights is None and q_hat.shape == (len(u_phys), N_COORD)
         calls.append(u_phys.clone())
-        return real(model_, net, u_phys)
+        return real(model_, q_hat, u_phys, weights)
 
-    monkeypatch.setattr(ccrlib.training, "physics_losses", spy)
+    monkeypatch.setattr(ccrlib.training, "physics_terms", spy)
     rows = {tuple(r) for r in u.tolist()}
     for batch_size in (None, 14):
         calls.clear()
@@ -395,6 +400,84 @@ def test_physics_batch_uses_a_random_part_of_each_mini_batch(train28, monkeypatc
         assert all(c.shape == (5, 4) for c in calls)
         assert all(tuple(r) in rows for c in calls for r in c.tolist())
         assert len({tuple(map(tuple, c.tolist())) for c in calls}) > 1, f"batch_size={batch_size}: same samples every step"
+
+
+def test_physics_terms_weighted_mean(eq):
+    """physics_terms with per-sample weights: sum_j w_j ||E_j||^2 / (n sum_j w_j), per block."""
+    model, u, q = eq
+    gen = torch.Generator().manual_seed(6)
+    q_hat = q[:10] + 1e-2 * q.std(0) * torch.randn(10, N_COORD, dtype=F64, generator=gen)
+    w = torch.tensor([1.0] * 4 + [2.5] * 6, dtype=F64)
+    got_phys, got_con = ccrlib.training.physics_terms(model, q_hat, u[:10], w)
+    E = model.residual(q_hat, u[:10])
+    ref_phys = (w[:, None] * E[:, :N_COORD] ** 2).sum() / (w.sum() * N_COORD)
+    ref_con = (w[:, None] * E[:, N_COORD:] ** 2).sum() / (w.sum() * N_CON)
+    torch.testing.assert_close(got_phys, ref_phys, rtol=1e-12, atol=0)
+    torch.testing.assert_close(got_con, ref_con, rtol=1e-12, atol=0)
+    # unit weights: the plain means of physics_losses
+    plain = ccrlib.training.physics_terms(model, q_hat, u[:10])
+    ones = ccrlib.training.physics_terms(model, q_hat, u[:10], torch.ones(10, dtype=F64))
+    for a, b in zip(plain, ones):
+        torch.testing.assert_close(a, b, rtol=1e-13, atol=0)
+
+
+def test_collocation_batch_evaluates_a_fresh_weighted_subset_each_step(train28, monkeypatch):
+    """``collocation_batch``: every step, the physics terms see the step's labelled inputs and that
+    many of the collocation inputs (a different subset each step, all drawn from the same pool),
+    the latter weighted n_collocation / collocation_batch, so that the estimate is unbiased."""
+    model, u, q, _, _ = train28
+    calls = []
+    real = ccrlib.training.physics_terms
+
+    def spy(model_, q_hat, u_phys, weights=None):
+        calls.append((u_phys.clone(), None if weights is None else weights.clone()))
+        return real(model_, q_hat, u_phys, weights)
+
+    monkeypatch.setattr(ccrlib.training, "physics_terms", spy)
+    box = (u.min(0).values - 1.0, u.max(0).values + 1.0)
+    cfg = TrainingConfig(kind="pinn+colloc", epochs=5, seed=0, n_collocation=12, collocation_batch=4,
+                         weights=(1.0, 1.0))
+    train_network(model, u, q, cfg, u_box=box)
+    assert len(calls) == 1 + 5
+    assert torch.equal(calls[0][0], u) and calls[0][1] is None     # the weights: labelled set only (eq. 29)
+    pool, subsets = set(), []
+    for u_phys, w in calls[1:]:
+        assert u_phys.shape == (28 + 4, 4)
+        assert torch.equal(u_phys[:28], u)                          # all labelled inputs, in order
+        torch.testing.assert_close(w, torch.tensor([1.0] * 28 + [3.0] * 4, dtype=F64), rtol=0, atol=0)
+        sub = {tuple(r) for r in u_phys[28:].tolist()}
+        assert len(sub) == 4 and not sub & {tuple(r) for r in u.tolist()}
+        pool |= sub
+        subsets.append(frozenset(sub))
+    assert len(set(subsets)) > 1                                    # not the same subset every step
+    assert len(pool) <= 12                                          # one pool of 12, drawn once
+    # All of them (None, or a batch at least the pool's size): unweighted, the whole pool each step.
+    for batch in (None, 12, 50):
+        calls.clear()
+        train_network(model, u, q, TrainingConfig(kind="pinn+colloc", epochs=2, seed=0, n_collocation=12,
+                                                  collocation_batch=batch, weights=(1.0, 1.0)), u_box=box)
+        assert all(w is None and c.shape == (28 + 12, 4) for c, w in calls[1:])
+    with pytest.raises(ValueError, match="collocation_batch"):
+        TrainingConfig(kind="pinn+colloc", n_collocation=12, collocation_batch=0)
+
+
+def test_collocation_batch_estimate_is_unbiased(train28):
+    """The weighted subset loss, averaged over every possible subset, is the loss over all inputs."""
+    import itertools
+
+    model, u, q, _, _ = train28
+    net = fresh_net(u, q)
+    gen = torch.Generator().manual_seed(1)
+    u_col = u.min(0).values + (u.max(0).values - u.min(0).values) * torch.rand(5, 4, dtype=F64, generator=gen)
+    with torch.no_grad():
+        full = physics_losses(model, net, torch.cat([u[:6], u_col]))
+        est = []
+        for sub in itertools.combinations(range(5), 2):
+            u_phys = torch.cat([u[:6], u_col[list(sub)]])
+            w = torch.tensor([1.0] * 6 + [5 / 2] * 2, dtype=F64)
+            est.append(ccrlib.training.physics_terms(model, net.physical(u_phys), u_phys, w))
+    for k in range(2):
+        torch.testing.assert_close(torch.stack([e[k] for e in est]).mean(), full[k], rtol=1e-12, atol=0)
 
 
 def test_validation_selects_the_best_recorded_network(train28):
