@@ -13,10 +13,11 @@ from dataclasses import dataclass
 
 import torch
 
+from .chain import _CHUNK
 from .lie import log_se3
 
 __all__ = ["EquilibriumSolution", "arch_guess", "solve_equilibrium", "newton_batched", "kkt_jacobian",
-           "reference_equilibrium", "solve_lm_baseline", "BaselineResult"]
+           "reference_equilibrium", "jacobian_model", "solve_lm_baseline", "BaselineResult"]
 
 _F64 = torch.float64
 
@@ -145,18 +146,26 @@ def kkt_jacobian(model, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor, chu
 
 @dataclass
 class _Reference:
-    """The zero-input equilibrium of a model and its KKT Jacobian: the origin of the continuation."""
+    """The zero-input equilibrium of a model and its KKT Jacobian: the origin of the continuation.
+
+    Also a table of KKT Jacobians at the equilibria of the inputs {-a, 0, a}^4 (a = ``TABLE_LEVEL``),
+    interpolated multilinearly by :func:`jacobian_model`: a per-input Jacobian for the simplified
+    Newton steps, about 1e-5 from the exact one on the paper's input range (J_0 alone: 1e-2).
+    """
 
     x: torch.Tensor          # (n + n_c,)
     jacobian: torch.Tensor   # (n + n_c, n + n_c)
     lu: tuple
+    table: torch.Tensor | None = None    # (81, n + n_c, n + n_c), nodes in itertools.product order
 
 
+TABLE_LEVEL = 5.0            # [N] the table's outer nodes: the paper's input range
 _REFERENCES: dict = {}
 
 
 def reference_equilibrium(model) -> _Reference:
-    """The model's zero-input equilibrium (from the arch) and its exact KKT Jacobian, cached per model."""
+    """The model's zero-input equilibrium (from the arch), its exact KKT Jacobian and the Jacobian
+    table of :func:`jacobian_model`; cached per model."""
     key = model.params
     if key not in _REFERENCES:
         u0 = torch.zeros(1, 4, dtype=_F64)
@@ -165,8 +174,68 @@ def reference_equilibrium(model) -> _Reference:
         if not bool((E.abs().max() < 1e-9)):
             raise RuntimeError("the zero-input equilibrium did not converge from the arch guess")
         J = kkt_jacobian(model, q, lam, u0)[0]
-        _REFERENCES[key] = _Reference(torch.cat([q[0], lam[0]]), J, torch.linalg.lu_factor(J))
+        ref = _Reference(torch.cat([q[0], lam[0]]), J, torch.linalg.lu_factor(J))
+        ref.table = _jacobian_table(model, ref)
+        _REFERENCES[key] = ref
     return _REFERENCES[key]
+
+
+def _table_nodes() -> torch.Tensor:
+    """The 81 inputs {-a, 0, a}^4 of the Jacobian table, (81, 4), last pair fastest."""
+    lv = torch.tensor([-TABLE_LEVEL, 0.0, TABLE_LEVEL], dtype=_F64)
+    return torch.cartesian_prod(lv, lv, lv, lv)
+
+
+def _jacobian_table(model, ref: _Reference, h: float = 1e-7) -> torch.Tensor:
+    """KKT Jacobians at the equilibria of the table's nodes, (81, N, N), N = n + n_c.
+
+    The equilibria come from the first-order prediction refined with J_0 (exact Newton for any that
+    contract slowly). The q-columns are forward differences of one batched KKT evaluation (about
+    1e-8 relative error, far below the interpolation error of 1e-5, and a fraction of the cost of
+    autograd Jacobians); the lambda-columns are exact: d/dlambda [-f - A^T lambda; e] = [-A^T; 0].
+    """
+    n, nc = model.n, model.n_c
+    u = _table_nodes()
+    B = len(u)
+    x = _predict(model, ref, ref.x.expand(B, n + nc), torch.zeros(B, 4, dtype=_F64), u, ref.lu)
+    x, norm, _, _, _, _, _ = _chord(model, x, u, ref.lu, 1e-12, 50)
+    bad = norm > 1e-12
+    if bad.any():
+        idx = bad.nonzero()[:, 0]
+        q, lam, norm_i, _ = _newton_exact(model, x[idx, :n], x[idx, n:], u[idx], 1e-12, 50)
+        x[idx] = torch.cat([q, lam], dim=-1)
+        norm[idx] = norm_i
+    if not bool((norm < 1e-9).all()):
+        raise RuntimeError("the equilibria of the Jacobian table's nodes did not converge")
+    q, lam = x[:, :n], x[:, n:]
+    with torch.no_grad():
+        st = model._state(q)
+        step = h * torch.clamp(q.abs(), min=1.0)                                   # (B, n)
+        qp = (q[:, None, :] + torch.diag_embed(step)).reshape(-1, n)               # (B n, n)
+        Fp = model._kkt_residual(qp, lam.repeat_interleave(n, 0), u.repeat_interleave(n, 0))
+        F0 = model._kkt_residual(q, lam, u)
+        dq = (Fp.reshape(B, n, n + nc) - F0[:, None, :]) / step[..., None]          # (B, n, N): rows = d/dq_j
+    J = torch.zeros(B, n + nc, n + nc, dtype=_F64)
+    J[:, :, :n] = dq.transpose(-1, -2)
+    J[:, :n, n:] = -st.A.transpose(-1, -2)
+    return J
+
+
+def jacobian_model(model, u: torch.Tensor) -> torch.Tensor:
+    """Approximate KKT Jacobians at the equilibria of inputs u: multilinear interpolation in u of
+    the model's Jacobian table. u (B, 4) -> (B, N, N), N = n + n_c.
+
+    Inputs outside [-a, a]^4 use the nearest point of the box. Only the rate of the simplified
+    Newton steps depends on it: their fixed point is the exact KKT solution.
+    """
+    ref = reference_equilibrium(model)
+    a = TABLE_LEVEL
+    t = u.clamp(-a, a) / a
+    w = torch.stack([torch.relu(-t), 1 - t.abs(), torch.relu(t)], dim=-1)         # (B, 4, 3) hat weights
+    W = (w[:, 0, :, None, None, None] * w[:, 1, None, :, None, None] * w[:, 2, None, None, :, None]
+         * w[:, 3, None, None, None, :]).reshape(len(u), 81)                       # (B, 81)
+    N = ref.table.shape[-1]
+    return (W @ ref.table.reshape(81, N * N)).reshape(len(u), N, N)
 
 
 def _tension_force(model, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -178,6 +247,68 @@ def _least_squares_multipliers(model, q, u):
     st = model._state(q)
     f = model._generalized_force(st, u)
     return -torch.linalg.solve(st.A @ st.A.transpose(-1, -2), (st.A @ f[..., None]))[..., 0]
+
+
+def _kkt_with_residual_block(model, q, lam, u):
+    """The KKT residual and E_phys at once: [K q - B_q u - F_g - A^T lam; e(q); E_phys(q)], (B, 2 n + n_c).
+
+    The same operations as ``model._kkt_block`` and ``model._residual_block``, sharing one state, so
+    each solver iteration also yields the paper's residual norms at its point (identical values).
+    """
+    st = model._state(q)
+    f = model._generalized_force(st, u)
+    r = -f - (st.A.transpose(-1, -2) @ lam[..., None])[..., 0]
+    return torch.cat([r, st.e.expand(*r.shape[:-1], model.n_c), model._project(st.A, f)], dim=-1)
+
+
+def _multiplier_block(model, q, u):
+    """At q alone: the least-squares multipliers lam = -(A A^T)^-1 A f (those of
+    ``_least_squares_multipliers``) with the KKT residual at (q, lam) and E_phys(q), from one state.
+    Returns [r; e; E_phys; lam], (B, 2 n + 2 n_c)."""
+    st = model._state(q)
+    f = model._generalized_force(st, u)
+    At = st.A.transpose(-1, -2)
+    y = torch.linalg.solve(st.A @ At, (st.A @ f[..., None]))       # as in model._project
+    E_phys = f - (At @ y)[..., 0]
+    lam = -y[..., 0]
+    r = -f - (At @ lam[..., None])[..., 0]
+    return torch.cat([r, st.e.expand(*r.shape[:-1], model.n_c), E_phys, lam], dim=-1)
+
+
+def _evaluate(model, key: str, block, *args) -> torch.Tensor:
+    """``block(model, *args)`` without autograd; one input replays a TorchScript trace of it
+    (``model._traced``: the same values as eager, a fraction of the dispatch cost)."""
+    with torch.no_grad():
+        if model.fast_single_input and len(args[0]) == 1:
+            return model._traced(key, lambda *a: block(model, *a), *args)
+        if len(args[0]) > _CHUNK:
+            # In the blocks of model._residual: the same shapes give the same rounding.
+            return torch.cat([block(model, *(a[i:i + _CHUNK] for a in args)) for i in range(0, len(args[0]), _CHUNK)])
+        return block(model, *args)
+
+
+def _split(out: torch.Tensor, n: int, nc: int):
+    """KKT residual F (B, n + n_c) and the norms ||E_phys||, ||e|| (B,) from an evaluation."""
+    F = out[:, :n + nc]
+    return F, torch.linalg.vector_norm(out[:, n + nc:2 * n + nc], dim=-1), torch.linalg.vector_norm(out[:, n:n + nc], dim=-1)
+
+
+def _lu_solve(lu: tuple, F: torch.Tensor) -> torch.Tensor:
+    """J^-1 F for F (B, N) with one shared LU (N, N) or one LU per sample (B, N, N)."""
+    if lu[0].ndim == 2:
+        return torch.linalg.lu_solve(*lu, F.T).T
+    return torch.linalg.lu_solve(*lu, F[..., None])[..., 0]
+
+
+def _predict(model, ref, x_from, u_from, u, lu):
+    """First-order (implicit-function) step from equilibria x_from (B, N) at u_from (B, 4) to u (B, 4):
+    J dx = [B_q(q_from) (u - u_from); 0], J given by its LU ``lu`` (shared or per sample)."""
+    n, nc = model.n, model.n_c
+    with torch.no_grad():
+        q_from = x_from[..., :n]
+        rhs = torch.cat([_tension_force(model, q_from, u) - _tension_force(model, q_from, u_from),
+                         torch.zeros(len(u), nc, dtype=_F64)], dim=-1)
+        return x_from + _lu_solve(lu, rhs)
 
 
 def _newton_exact(model, q0, lam0, u, tol, max_iter):
@@ -193,39 +324,60 @@ def _newton_exact(model, q0, lam0, u, tol, max_iter):
     return x[:, :n], x[:, n:], norm, iters
 
 
-def _chord(model, x, u, lu, tol, max_iter, progress=None):
-    """Simplified Newton: x <- x - J0^-1 F(x) with one exact Jacobian J0 (LU ``lu``) for all samples.
+def _chord(model, x, u, lu, tol, max_iter, progress=None, start=None):
+    """Simplified Newton: x <- x - J^-1 F(x) with fixed Jacobians J (LU ``lu``: one for all samples,
+    or one per sample, e.g. from :func:`jacobian_model`).
 
-    The fixed point is the exact KKT solution; J0 only sets the contraction rate. A sample leaves
-    when ||F|| <= tol, or is flagged slow when an iteration reduces ||F|| by less than half.
-    Returns x, ||F||, iterations, slow (bool).
+    The fixed point is the exact KKT solution; J only sets the contraction rate. A sample leaves
+    when ||F|| <= tol, or is flagged slow when an iteration reduces ||F|| by less than half (its x
+    stays at the last accepted point). Each evaluation also gives ||E_phys|| and ||e|| (eq. 18) at
+    its point, so they need no separate check. ``start``: an evaluation (B, >= 2 n + n_c) at x
+    already made (e.g. by ``_multiplier_block``). x (B, N) may be updated in place.
+    While every sample is active the whole batch is evaluated at once (no gathers); later, only the
+    active ones. Returns x, ||F||, iterations, slow (bool), ||E_phys||, ||e||, all at the returned
+    x, and whether a sample's last accepted evaluation was of a subset (bool).
     """
-    n = model.n
+    n, nc = model.n, model.n_c
     B = len(x)
     iters = torch.zeros(B, dtype=torch.long)
     slow = torch.zeros(B, dtype=torch.bool)
+    subset = torch.zeros(B, dtype=torch.bool)
     with torch.no_grad():
-        F = model._kkt_residual(x[:, :n], x[:, n:], u)
+        if start is None:
+            start = _evaluate(model, "solver-kkt", _kkt_with_residual_block, x[:, :n], x[:, n:], u)
+        F, Ep, en = _split(start, n, nc)
         norm = torch.linalg.vector_norm(F, dim=-1)
         if progress is not None:
             progress.update(int((norm <= tol).sum()))
+        per_sample = lu[0].ndim == 3
         for _ in range(max_iter):
             active = (norm > tol) & ~slow
             if not active.any():
                 break
-            idx = active.nonzero()[:, 0]
-            dx = torch.linalg.lu_solve(*lu, F[idx].T).T
-            xn = x[idx] - dx
-            Fn = model._kkt_residual(xn[:, :n], xn[:, n:], u[idx])
+            if bool(active.all()):              # the common case, and always for one input: no gathers
+                idx, lu_a, Fa = slice(None), lu, F
+            else:
+                idx = active.nonzero()[:, 0]
+                lu_a = (lu[0][idx], lu[1][idx]) if per_sample else lu
+                Fa = F[idx]
+            xn = x[idx] - _lu_solve(lu_a, Fa)
+            Fn, Ep_n, en_n = _split(_evaluate(model, "solver-kkt", _kkt_with_residual_block,
+                                              xn[:, :n], xn[:, n:], u[idx]), n, nc)
             nn = torch.linalg.vector_norm(Fn, dim=-1)
             ok = torch.isfinite(nn) & (nn < 0.5 * norm[idx])
-            take = idx[ok]
-            x[take], F[take], norm[take] = xn[ok], Fn[ok], nn[ok]
-            iters[take] += 1
-            slow[idx[~ok]] = True
+            if isinstance(idx, slice) and bool(ok.all()):
+                x, F, norm, Ep, en = xn, Fn, nn, Ep_n, en_n
+                iters += 1
+            else:
+                idx = torch.arange(B)[idx]
+                take = idx[ok]
+                x[take], F[take], norm[take], Ep[take], en[take] = xn[ok], Fn[ok], nn[ok], Ep_n[ok], en_n[ok]
+                iters[take] += 1
+                slow[idx[~ok]] = True
+                subset[take] = len(idx) < B
             if progress is not None:
-                progress.update(int((norm[take] <= tol).sum()))
-    return x, norm, iters, slow
+                progress.update(int((nn[ok] <= tol).sum()))
+    return x, norm, iters, slow, Ep, en, subset
 
 
 def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50, progress: bool = False,
@@ -237,20 +389,24 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         u: inputs (..., 4) [N].
         q0: initial guesses (..., n) or (n,), or an :class:`EquilibriumSolution` to warm-start from
             (a first-order step from its q, lambda and u). Default: continuation from the model's
-            zero-input equilibrium.
+            zero-input equilibrium. A q start (e.g. a network's prediction) gets the least-squares
+            multipliers of the projected equation at it.
         tol: acceptance threshold on both ||E_phys|| and ||e|| (eq. 18).
         max_iter: iteration budget of each stage.
         progress: show a progress bar.
         warn: warn when samples do not converge.
 
     Without q0, every input starts from the first-order (implicit-function) prediction
-    ``x(u) = x_0 + J_0^-1 [B_q u; 0]`` around the zero-input equilibrium x_0 (exact KKT Jacobian J_0,
-    computed once per model and cached). Every start is refined by simplified-Newton steps with
-    J_0, which converge to the exact solution because the response to the tendons is nearly
-    linear. Samples that contract slowly get damped Newton with their own exact (autograd)
-    Jacobians; samples that still fail are retried from the arch and from the nearest converged
-    input's solution.
-    A sample counts as converged only when both residual norms at the returned q are below tol.
+    ``x(u) = x_0 + J^-1 [B_q u; 0]`` around the zero-input equilibrium x_0; a warm start from an
+    EquilibriumSolution takes the same step from its equilibrium. Every start is refined by
+    simplified-Newton steps with a fixed Jacobian per input, interpolated from the model's cached
+    table of exact KKT Jacobians (:func:`jacobian_model`; the predictions use the one at the
+    midpoint of the step). They converge to the exact solution, in one to three steps on the
+    paper's input range. Samples that contract slowly get damped Newton with their own exact
+    (autograd) Jacobians; samples that still fail are retried from the arch and from the nearest
+    converged input's solution.
+    A sample counts as converged only when both residual norms at the returned q are below tol;
+    the norms returned are those at the returned q and lambda.
     """
     from tqdm.auto import tqdm
 
@@ -259,34 +415,32 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
     n, nc = model.n, model.n_c
     u_flat = u.reshape(-1, 4)
     B = len(u_flat)
-    iters = torch.zeros(B, dtype=torch.long)
     bar = tqdm(total=B, desc="equilibria", unit="input", disable=not progress, leave=False)
     newton_tol = 0.1 * tol      # on the KKT norm, which bounds both ||E_phys|| and ||e||
     ref = reference_equilibrium(model)
-
-    def predict(x_from, u_from):
-        # First-order (implicit-function) step from an equilibrium x_from at u_from to u_flat:
-        # J dx = [B_q (u - u_from); 0], with the reference Jacobian J_0.
-        with torch.no_grad():
-            q_from = x_from[..., :n].expand(B, n)
-            rhs = torch.cat([_tension_force(model, q_from, u_flat) - _tension_force(model, q_from, u_from),
-                             torch.zeros(B, nc, dtype=_F64)], dim=-1)
-            return x_from + torch.linalg.lu_solve(*ref.lu, rhs.T).T
-
+    lu = torch.linalg.lu_factor(jacobian_model(model, u_flat))
+    start = None
     if q0 is None:
-        x = predict(ref.x, torch.zeros(B, 4, dtype=_F64))
+        mid = torch.linalg.lu_factor(jacobian_model(model, 0.5 * u_flat))
+        x = _predict(model, ref, ref.x.expand(B, n + nc), torch.zeros(B, 4, dtype=_F64), u_flat, mid)
     elif isinstance(q0, EquilibriumSolution):
         _check_start(q0.q, batch, "q0 (EquilibriumSolution)")
         x_from = torch.cat([q0.q.expand(*batch, n).reshape(-1, n), q0.lam.expand(*batch, nc).reshape(-1, nc)], -1)
-        x = x_from.clone() if q0.u is None else predict(x_from, q0.u.expand(*batch, 4).reshape(-1, 4))
+        if q0.u is None:
+            x = x_from.clone()
+        else:
+            u_from = q0.u.expand(*batch, 4).reshape(-1, 4)
+            mid = torch.linalg.lu_factor(jacobian_model(model, 0.5 * (u_flat + u_from)))
+            x = _predict(model, ref, x_from, u_from, u_flat, mid)
     else:
         q0 = model._as_q(q0)
         _check_start(q0, batch, "q0")
         q_start = q0.expand(*batch, n).reshape(-1, n)
-        with torch.no_grad():
-            x = torch.cat([q_start, _least_squares_multipliers(model, q_start, u_flat)], dim=-1).clone()
+        # One evaluation gives the least-squares multipliers and the residuals at (q, lambda).
+        start = _evaluate(model, "solver-multipliers", _multiplier_block, q_start, u_flat)
+        x = torch.cat([q_start, start[:, 2 * n + nc:]], dim=-1)
     bar.set_postfix_str("simplified Newton")
-    x, norm, iters, slow = _chord(model, x, u_flat, ref.lu, newton_tol, max_iter, bar)
+    x, norm, iters, slow, Ep, en, subset = _chord(model, x, u_flat, lu, newton_tol, max_iter, bar, start)
     redo = norm > newton_tol
     bar.set_postfix_str("Newton")
     if redo.any():
@@ -294,12 +448,15 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         q, lam, _, it = _newton_exact(model, x[idx, :n], x[idx, n:], u_flat[idx], newton_tol, max_iter)
         x[idx] = torch.cat([q, lam], dim=-1)
         iters[idx] += it
+        Ep[idx], en[idx] = check_subset(model, x[idx], u_flat[idx])
+        subset[idx] = len(idx) < B
         bar.update(len(idx))
+    if subset.any():
+        # Norms from evaluations of a part of the batch can differ from those of the whole batch in
+        # the last bits (the kernels depend on the batch size): recompute them as model.residual
+        # does, so that they are reproducible from the returned q.
+        Ep, en = check_subset(model, x, u_flat)
 
-    def check(x):
-        return check_subset(model, x, u_flat)
-
-    Ep, en = check(x)
     converged = (Ep < tol) & (en < tol)
     # Retries: from the arch, then from the solution of the nearest converged input.
     for attempt in ("arch", "neighbour"):
@@ -320,7 +477,8 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         better = (Ep_i < tol) & (en_i < tol)
         x[idx[better]] = xi[better]
         iters[idx] += it
-        Ep, en = check(x)
+        if better.any():
+            Ep, en = check_subset(model, x, u_flat)
         converged = (Ep < tol) & (en < tol)
     bar.close()
     if warn and not converged.all():

@@ -228,7 +228,9 @@ def test_batched_solve_equals_per_sample_solves(batch):
 
 def _same_equilibrium(model, U, ref, other):
     assert other.converged.tolist() == [True] * len(U)
-    torch.testing.assert_close(other.q, ref.q, rtol=0, atol=1e-11)
+    # Both stop at ||F_KKT|| <= 1e-11, so q can differ by up to ||J^-1|| (q rows, about 57) times
+    # that; against a 1e-14 solution both the old and the current solver are within 2.2e-11.
+    torch.testing.assert_close(other.q, ref.q, rtol=0, atol=5e-11)
     # lambda follows from q (A^T lambda = -f): equal to within the conditioning of that solve
     torch.testing.assert_close(other.lam, ref.lam, rtol=0, atol=1e-9)
     Ep, en = norms(model, other.q, U)

@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from ccrlib import arch_guess, make_platform, solve_equilibrium
+from ccrlib import solvers
 from ccrlib.solvers import EquilibriumSolution, newton_batched
 from helpers import BASE_SEP, F64, MIRROR_X, equilibrium, platform, t64
 
@@ -361,3 +362,143 @@ def test_solver_input_checks():
     bad[0] = float("nan")
     with pytest.raises(ValueError, match=r"\bq0?\b"):
         solve_equilibrium(model, torch.zeros(4, dtype=F64), q0=bad)
+
+
+# =============================================================================================
+# the fast paths: Jacobian table, combined evaluations, warm and PINN-like starts
+# =============================================================================================
+
+U_TABLE = ((5.0, -3.0, -2.0, 4.0), (-1.0, 2.0, 0.5, 0.0), (0.0, 0.0, 3.0, -5.0), (4.5, 4.5, -4.5, -4.5))
+
+
+def test_combined_evaluations_equal_the_model_residuals():
+    """One state gives the KKT residual, E_phys and (without lambda) the least-squares multipliers:
+    the same values as the model's own functions, eager and through the single-input trace."""
+    model = platform(True)
+    sol = equilibrium(True, U_T5)
+    rng = torch.Generator().manual_seed(3)
+    q = (sol.q + 1e-3 * torch.randn(16, generator=rng, dtype=F64))[None]
+    lam = (sol.lam + 1e-2 * torch.randn(12, generator=rng, dtype=F64))[None]
+    u = t64(U_T5)[None]
+    with torch.no_grad():
+        kkt, res = model._kkt_block(q, lam, u), model._residual_block(q, u)
+        lam_ls = solvers._least_squares_multipliers(model, q, u)
+        for out in (solvers._kkt_with_residual_block(model, q, lam, u),
+                    solvers._evaluate(model, "solver-kkt", solvers._kkt_with_residual_block, q, lam, u)):
+            torch.testing.assert_close(out, torch.cat([kkt, res[:, :16]], -1), rtol=0, atol=0)
+        for out in (solvers._multiplier_block(model, q, u),
+                    solvers._evaluate(model, "solver-multipliers", solvers._multiplier_block, q, u)):
+            torch.testing.assert_close(out[:, 44:], lam_ls, rtol=0, atol=0)
+            torch.testing.assert_close(out[:, 16:44], torch.cat([res[:, 16:], res[:, :16]], -1), rtol=0, atol=0)
+            torch.testing.assert_close(out[:, :28], model._kkt_block(q, lam_ls, u), rtol=0, atol=1e-15)
+
+
+def test_jacobian_model_matches_exact_jacobians():
+    """At a table node it is that node's Jacobian (forward differences: 1e-6 of the exact one);
+    between nodes the multilinear interpolation is within 1e-3, and J_0 alone is not."""
+    model = platform(True)
+    U = t64([(5.0, 0.0, -5.0, 0.0)] + list(U_TABLE))
+    sol = solve_equilibrium(model, U)
+    exact = solvers.kkt_jacobian(model, sol.q, sol.lam, U)
+    approx = solvers.jacobian_model(model, U)
+    rel = torch.linalg.matrix_norm(approx - exact) / torch.linalg.matrix_norm(exact)
+    assert float(rel[0]) < 1e-6
+    assert float(rel.max()) < 1e-3
+    ref = solvers.reference_equilibrium(model)
+    assert float((torch.linalg.matrix_norm(ref.jacobian - exact) / torch.linalg.matrix_norm(exact))[1:].min()) > 3 * float(rel[1:].max())
+    torch.testing.assert_close(solvers.jacobian_model(model, t64([ZERO])[0:1]),
+                               ref.table[40][None], rtol=0, atol=0)                  # the centre node
+
+
+def test_table_path_reaches_the_exact_newton_solution():
+    """Simplified Newton with the table's Jacobians converges to the exact-Newton solution."""
+    model = platform(True)
+    U = t64(U_TABLE)
+    fast = solve_equilibrium(model, U)
+    assert bool(fast.converged.all()) and int(fast.iterations.max()) <= 3
+    q, lam, norm, _ = solvers._newton_exact(model, fast.q, fast.lam, U, 1e-14, 20)
+    assert float(norm.max()) < 1e-13
+    torch.testing.assert_close(fast.q, q, rtol=0, atol=1e-10)
+    torch.testing.assert_close(fast.lam, lam, rtol=0, atol=1e-8)
+    for i in range(len(U)):                                     # one by one (the traced path): the same
+        one = solve_equilibrium(model, U[i])
+        torch.testing.assert_close(one.q, q[i], rtol=0, atol=1e-10)
+
+
+def test_reported_norms_are_those_at_the_returned_point():
+    model = platform(True)
+    U = t64(U_TABLE)
+    for sol, u in [(solve_equilibrium(model, U), U)] + [(solve_equilibrium(model, U[i]), U[i]) for i in range(2)]:
+        R = model.residual(sol.q, u)
+        # equal up to rounding (one input: residual() of a (16,) q takes other matmul kernels)
+        torch.testing.assert_close(sol.E_phys_norm, torch.linalg.vector_norm(R[..., :16], dim=-1), rtol=0, atol=1e-15)
+        torch.testing.assert_close(sol.e_norm, torch.linalg.vector_norm(R[..., 16:], dim=-1), rtol=0, atol=1e-15)
+        kkt = model.kkt_residual(sol.q, sol.lam, u)
+        assert float(torch.linalg.vector_norm(kkt, dim=-1).max()) <= 1e-11
+
+
+def _count_evaluations(model, monkeypatch):
+    """Counts the traced (single-input) evaluations and the exact-Newton calls of the solves that
+    follow. Returns the dict of counts, updated as they run."""
+    counts = {"traced": 0, "exact Newton": 0}
+    traced, exact = model._traced, solvers.newton_batched
+
+    def counting_traced(key, fn, *args):
+        counts["traced"] += 1
+        return traced(key, fn, *args)
+
+    def counting_exact(*args, **kwargs):
+        counts["exact Newton"] += 1
+        return exact(*args, **kwargs)
+
+    monkeypatch.setattr(model, "_traced", counting_traced)
+    monkeypatch.setattr(solvers, "newton_batched", counting_exact)
+    return counts
+
+
+def test_warm_start_uses_few_evaluations_and_no_autograd(monkeypatch):
+    """From a neighbouring grid input's equilibrium (one pair 1 N closer to zero): at most three
+    residual evaluations, the last one at the returned point, and no exact Newton."""
+    model = platform(True)
+    solvers.reference_equilibrium(model)
+    u, u_nb = t64((5.0, -3.0, -2.0, 4.0)), t64((4.0, -3.0, -2.0, 4.0))
+    nb = solve_equilibrium(model, u_nb)
+    counts = _count_evaluations(model, monkeypatch)
+    sol = solve_equilibrium(model, u, q0=nb)
+    assert bool(sol.converged) and counts["exact Newton"] == 0 and counts["traced"] <= 3
+    assert counts["traced"] == int(sol.iterations) + 1          # the start, then one per step
+    torch.testing.assert_close(sol.q, solve_equilibrium(model, u).q, rtol=0, atol=5e-11)
+
+
+def test_refinement_from_a_perturbed_start():
+    """A q start near the solution (relative error 1e-4, as a network predicts), batched: the
+    least-squares multipliers from q and two or three steps reach the equilibrium."""
+    model = platform(True)
+    U = t64(U_TABLE)
+    ref = solve_equilibrium(model, U)
+    rng = torch.Generator().manual_seed(0)
+    q_start = ref.q * (1 + 1e-4 * torch.randn(ref.q.shape, generator=rng, dtype=F64))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        sol = solve_equilibrium(model, U, q0=q_start)
+    assert bool(sol.converged.all()) and int(sol.iterations.max()) <= 3
+    assert float(sol.E_phys_norm.max()) < 1e-10 and float(sol.e_norm.max()) < 1e-10
+    torch.testing.assert_close(sol.q, ref.q, rtol=0, atol=5e-11)
+
+
+def test_a_poor_jacobian_falls_back_to_exact_newton(monkeypatch):
+    """With a Jacobian three times too large the simplified steps contract by only 2/3: the samples
+    are flagged slow and exact Newton finishes them; nothing is reported converged on the way."""
+    model = platform(True)
+    U = t64(U_TABLE[:2])
+    ref = solve_equilibrium(model, U)
+    table = solvers.jacobian_model
+    monkeypatch.setattr(solvers, "jacobian_model", lambda m, u: 3.0 * table(m, u))
+    sol = solve_equilibrium(model, U)
+    assert bool(sol.converged.all())
+    torch.testing.assert_close(sol.q, ref.q, rtol=0, atol=5e-11)
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        cut = solve_equilibrium(model, U, max_iter=1)
+    assert not bool(cut.converged.any())
+    R = model.residual(cut.q, U)
+    torch.testing.assert_close(cut.E_phys_norm, torch.linalg.vector_norm(R[:, :16], dim=-1), rtol=0, atol=0)
