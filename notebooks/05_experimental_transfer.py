@@ -1,0 +1,264 @@
+# %% [markdown]
+# # 05 · From simulation to the platform (Table IV, Figs. 4–5), on a synthetic hardware proxy
+#
+# The paper's Sec. V pretrains a network on simulated configurations and fine-tunes it on 817
+# static configurations of the real platform, measured with a Vicon system. **Those measurements
+# are not public.** This chapter therefore runs the same pipeline on recordings of a **synthetic
+# hardware proxy** (`ccrlib.experiment.HardwareProxy`): the nominal model with the kinds of
+# mismatch a real platform has (finer strain resolution, material and geometry errors, tendon
+# compliance and friction, markers off the backbone axis, a misregistered Vicon frame, noise),
+# driven by the paper's protocol. Every number below that comes from the proxy is synthetic, and
+# the tables and figures say so. A lab with its own recordings passes them as the `recording`
+# parameter (the format is in `ccrlib.experiment`'s docstring and the README) and the same cells
+# run on them.
+#
+# The network (Sec. V-C) maps the three actuated pairs' tendon displacements Δℓ to the eight
+# markers' displacements Δp (24) and, through a second head, to the 16 GVS coordinates q, through
+# which the GVS kinematics, the tendon lengths, E_phys and e enter the training.
+
+# %% tags=["parameters"]
+profile = None    # "full" or "smoke"; None -> $CCR_PROFILE, else "full"
+recording = None  # path of a lab's recording (ccr-recording/1 CSV); None -> the synthetic hardware proxy
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import torch
+
+from ccrlib import make_platform, paths
+from ccrlib.data import experimental_config, load_or_generate
+from ccrlib.experiment import MARKER_NAMES, HardwareProxy, group_split, load_or_record_proxy, load_recording
+from ccrlib.networks import n_parameters
+from ccrlib.paper import paper_table, paper_values
+from ccrlib.plots import save_figure
+from ccrlib.profiles import get_profile
+from ccrlib.tables import write_table
+from ccrlib.transfer import (FineTuneConfig, PretrainConfig, fine_tune, marker_metrics, paper_weights, pretrain,
+                             recording_transfer_data, save_transfer_model, simulation_transfer_data)
+
+P = get_profile(profile)
+# One thread: the steps here are small (mini-batches of 64, physics on a few samples), so a second
+# thread only adds synchronisation, which measured 10-60x slower on a busy 2-core machine.
+torch.set_num_threads(1)
+model = make_platform()
+print(f"profile {P.name}; grid levels {P.dataset_levels}")
+
+# %% [markdown]
+# ## 1. Simulation pretraining (Sec. V-C)
+#
+# The pretraining set is the experimental grid of notebook 02 (u1..u3 on the grid, u4 = 0), with
+# Δℓ and Δp taken relative to its zero-input sample, split by a seeded random partition into
+# training, validation and test (the paper's 931 / 199 / 201 on the full grid). A supervised stage
+# (w_p = 1, w_q = 0.2) is followed by physics-informed training with all six terms. Two weightings
+# of that stage are trained: the paper's calibrated values, and ours, computed the way the paper
+# describes (each term's gradient norm on the training set after the supervised stage, w_i = g_p / g_i).
+# The paper's weights are the ones carried into fine-tuning, as in the paper. Model selection: the
+# lowest validation marker RMSE over the physics-informed stage; the test part takes no part.
+
+# %%
+ds, reused = load_or_generate(experimental_config(P.dataset_levels), progress=True)
+sim, ref = simulation_transfer_data(model, ds)
+sim_parts = {k: sim.subset(v) for k, v in group_split(np.arange(len(sim)), P.transfer_split, seed=0).items()}
+print(f"{len(sim)} simulated configurations ({'cached' if reused else 'generated'}): "
+      + " / ".join(f"{len(v)} {k}" for k, v in sim_parts.items()))
+
+pretrained = {}
+for weights in ("paper", "calibrated"):
+    cfg = PretrainConfig(supervised_epochs=P.transfer_epochs[0], physics_epochs=P.transfer_epochs[1], weights=weights)
+    pretrained[weights] = pretrain(model, ref, sim_parts["train"], sim_parts["validation"], cfg, progress=True)
+    print(f"{weights} weights: {pretrained[weights].seconds:.1f} s, selected epoch {pretrained[weights].selected_epoch}")
+net_sim = pretrained["paper"].net
+print(f"trainable parameters: {n_parameters(net_sim)} (paper: {paper_values()['simulation_pretraining']['n_parameters']})")
+save_transfer_model(net_sim, paths.models_dir() / "transfer_pretrained.pt")
+
+# %%
+weights_table = pd.DataFrame({
+    "term": ["w_p", "w_q", "w_fk", "w_l", "w_eq", "w_con"],
+    "paper's calibrated weight": list(paper_weights().values()),
+    "ours (same rule, this model)": [pretrained["calibrated"].net.meta["calibrated_weights"][k]
+                                     for k in ("p", "q", "fk", "l", "eq", "con")],
+})
+write_table(weights_table, "05_pretraining_weights", float_format="{:.4g}")
+weights_table
+
+# %% [markdown]
+# Our gradient-norm rule gives weights that differ from the paper's by orders of magnitude for the
+# equilibrium and closure terms: E_phys and e of this model are small numbers in SI units at the
+# network's predictions, so their gradients are small and the rule inflates their weights. The
+# paper does not state its rule exactly, so the comparison of the two pretrained networks on the
+# simulation test set is what tells whether it matters:
+
+# %%
+sim_rows = []
+for weights, res in pretrained.items():
+    p_hat, _ = res.net.predict(sim_parts["test"].dl)
+    m = marker_metrics(p_hat, sim_parts["test"].dp)
+    sim_rows.append({"pretraining weights": weights, "marker RMSE [mm]": m["rmse_mm"], "R2": m["r2"],
+                     "max error [mm]": m["max_error_mm"], "training time [s]": res.seconds})
+sim_table = pd.DataFrame(sim_rows)
+sim_table["paper: marker RMSE [mm]"] = paper_values()["simulation_pretraining"]["marker_rmse_mm"]
+sim_table["paper: R2"] = paper_values()["simulation_pretraining"]["r2"]
+write_table(sim_table, "05_pretraining", float_format="{:.4g}")
+sim_table
+
+# %% [markdown]
+# ## 2. The recordings
+#
+# With `recording = None` the recordings come from the hardware proxy. Its mismatches, with the
+# reason for each, are documented in `HardwareProxy`; the table lists them. The proxy is driven as
+# the paper drives the platform: for each commanded input the nominal model's tendon displacements
+# are what the motors are sent and what the file records; the tension that results on the proxy
+# is lower (series compliance, friction), its rods respond differently, and its markers are
+# measured off-axis, in a slightly rotated frame, with noise. The zero-input configuration is
+# measured several times; its mean is the reference of eq. (32).
+
+# %%
+if recording is None:
+    proxy = HardwareProxy(n_rows=P.proxy_protocol[0], n_zero=P.proxy_protocol[1], n_repeated=P.proxy_protocol[2])
+    rec, reused = load_or_record_proxy(proxy, model, P.dataset_levels, progress=True)
+    mismatch = pd.DataFrame(proxy.mismatch_table(model))
+    write_table(mismatch, "05_proxy_mismatches")
+    print(f"hardware proxy recording ({'cached' if reused else 'recorded'}): {rec.source}")
+    display(mismatch)
+else:
+    rec = load_recording(recording, P.dataset_levels)
+source = "SYNTHETIC hardware proxy" if rec.synthetic else "measured recording"
+exp = recording_transfer_data(rec)
+zero_id = rec.input_id[(rec.u == 0).all(axis=1)][0]
+exp_rows = group_split(rec.input_id, P.experiment_split, seed=0, keep_in_first=zero_id)
+exp_parts = {k: exp.subset(v) for k, v in exp_rows.items()}
+ids, counts = np.unique(rec.input_id, return_counts=True)
+print(f"{source}: {len(rec)} configurations of {len(ids)} inputs ({int((counts > 1).sum())} measured more than "
+      f"once), split by input into " + " / ".join(f"{len(v)} {k}" for k, v in exp_parts.items()))
+print(f"largest marker displacement {1e3 * np.abs(rec.dp).max():.2f} mm; largest tendon displacement "
+      f"{1e3 * np.abs(rec.dl).max():.4f} mm")
+
+# %% [markdown]
+# ## 3. Fine-tuning (Sec. V-D)
+#
+# A copy of the pretrained network is fine-tuned with the paper's recipe: the frozen pretrained
+# network supplies q_ref; every mini-batch minimises w_p L_p,exp + w_q L_q,ref and one in three adds
+# α_phys = 0.05 times the four physics terms on two of its samples; AdamW (batch 64, weight decay
+# 1e-6, clipping at 2), 100 epochs at 5e-5 then 50 at 1e-5; the epoch of lowest validation marker
+# RMSE is kept. The **control** is the same fine-tuning without the physics terms (α_phys = 0).
+# The paper reports one run; we repeat the fine-tuning over seeds (mini-batch order and physics
+# samples) and report mean ± standard deviation beside the seed-0 run that fills Table IV.
+
+# %%
+variants = {"after fine-tuning": P.finetune_alpha, "fine-tuned without physics terms (control)": 0.0}
+test = exp_parts["test"]
+runs, models = [], {}
+for name, alpha in variants.items():
+    for seed in range(P.finetune_seeds):
+        cfg = FineTuneConfig(stages=P.finetune_stages, alpha_phys=alpha, seed=seed)
+        res = fine_tune(model, ref, net_sim, exp_parts["train"], exp_parts["validation"], cfg, progress=True)
+        p_hat, _ = res.net.predict(test.dl)
+        m = marker_metrics(p_hat, test.dp)
+        runs.append({"model": name, "seed": seed, "selected epoch": res.selected_epoch,
+                     "validation RMSE [mm]": res.validation_rmse_mm, "seconds": res.seconds,
+                     **{k: v for k, v in m.items() if k != "per_marker_rmse_mm"}})
+        if seed == 0:
+            models[name] = res
+runs = pd.DataFrame(runs)
+write_table(runs, "05_finetuning_runs", float_format="{:.4g}")
+runs.groupby("model")[["rmse_mm", "mean_error_mm", "max_error_mm", "r2", "within_1mm_pct", "seconds"]].agg(["mean", "std"])
+
+# %%
+save_transfer_model(models["after fine-tuning"].net, paths.models_dir() / "transfer_finetuned.pt")
+fig, ax = plt.subplots(figsize=(6, 3.2))
+for name, res in models.items():
+    ax.plot(np.arange(1, len(res.history["validation_rmse_mm"]) + 1), res.history["validation_rmse_mm"], label=name)
+    ax.plot(res.selected_epoch, res.validation_rmse_mm, "k.")
+ax.axvline(P.finetune_stages[0][0] + 0.5, color="gray", lw=0.8, ls=":")
+ax.set_xlabel("epoch")
+ax.set_ylabel("validation marker RMSE [mm]")
+ax.set_title(f"fine-tuning on the {source} (seed 0)", fontsize=9)
+ax.legend(fontsize=7)
+fig.tight_layout()
+save_figure(fig, "05_finetuning")
+plt.show()
+
+# %% [markdown]
+# ## Table IV: before and after fine-tuning, on the held-out test configurations
+
+# %%
+predictions = {"before fine-tuning": net_sim.predict(test.dl)[0]}
+predictions.update({name: res.net.predict(test.dl)[0] for name, res in models.items()})
+order = ["before fine-tuning", "fine-tuned without physics terms (control)", "after fine-tuning"]
+metrics = {name: marker_metrics(predictions[name], test.dp) for name in order}
+columns = ["rmse_mm", "mean_error_mm", "max_error_mm", "r2", "within_1mm_pct"]
+table4 = pd.DataFrame([{"model": name, **{c: metrics[name][c] for c in columns}} for name in order])
+table4.insert(1, "data", source)
+write_table(table4, "table4", float_format="{:.4g}")
+
+paper4 = paper_table("table4").set_index("model")
+seeds = runs.groupby("model")[columns].agg(["mean", "std"])
+view_rows = []
+for name in order:
+    row = {"model": name}
+    for c in columns:
+        row[c] = f"{metrics[name][c]:.3f}"
+        if name in seeds.index and P.finetune_seeds > 1:
+            row[c] += f" ({seeds.loc[name, (c, 'mean')]:.3f} ± {seeds.loc[name, (c, 'std')]:.3f})"
+    paper_name = {"before fine-tuning": "Before fine tuning", "after fine-tuning": "After fine tuning"}.get(name)
+    for c in columns:
+        row[f"paper: {c}"] = paper4.loc[paper_name, c] if paper_name else np.nan
+    view_rows.append(row)
+table4_view = pd.DataFrame(view_rows)
+write_table(table4_view, "table4_view")
+print(f"data: {source}. Ours: seed-0 run (mean ± std over {P.finetune_seeds} fine-tuning seeds in brackets); "
+      "paper: its single run on the real platform.")
+table4_view
+
+# %% [markdown]
+# ## Fig. 4: marker RMSE per marker
+
+# %%
+fig, ax = plt.subplots(figsize=(7, 3.2))
+width = 0.27
+for j, name in enumerate(order):
+    ax.bar(np.arange(8) + (j - 1) * width, metrics[name]["per_marker_rmse_mm"], width, label=name)
+ax.set_xticks(np.arange(8), MARKER_NAMES, fontsize=8)
+ax.set_ylabel("RMSE [mm]")
+ax.set_title(f"marker RMSE on the test configurations — {source}", fontsize=9)
+ax.legend(fontsize=7)
+fig.tight_layout()
+save_figure(fig, "fig4_marker_rmse")
+plt.show()
+per_marker = pd.DataFrame({"marker": MARKER_NAMES, **{name: metrics[name]["per_marker_rmse_mm"] for name in order}})
+write_table(per_marker, "05_per_marker_rmse", float_format="{:.4g}")
+per_marker
+
+# %% [markdown]
+# ## Fig. 5: measured against predicted displacements
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(8, 4), sharex=True, sharey=True)
+measured = 1e3 * test.dp.reshape(-1, 8, 3).numpy()
+for ax, name, tag in zip(axes, ("before fine-tuning", "after fine-tuning"), "ab"):
+    pred = 1e3 * predictions[name].numpy()
+    for c, axis in enumerate("xyz"):
+        ax.scatter(measured[..., c].ravel(), pred[..., c].ravel(), s=4, alpha=0.5, label=f"Δ{axis}")
+    lim = np.abs(measured).max() * 1.1
+    ax.plot([-lim, lim], [-lim, lim], "k--", lw=0.8)
+    ax.set_title(f"({tag}) {name}: R² = {metrics[name]['r2']:.3f}", fontsize=9)
+    ax.set_xlabel(f"measured displacement [mm] ({'synthetic proxy' if rec.synthetic else 'measured'})")
+    ax.set_aspect("equal")
+axes[0].set_ylabel("predicted displacement [mm]")
+axes[0].legend(fontsize=7)
+fig.tight_layout()
+save_figure(fig, "fig5_measured_vs_predicted")
+plt.show()
+
+# %% [markdown]
+# ## What a proxy can and cannot show
+#
+# The proxy can show that the pipeline works end to end on data that is not the model's own: that
+# a network pretrained on the nominal model is off when the platform differs from it, that a few
+# hundred recordings read through the lab's loader are enough to fine-tune it, how much the
+# physics terms add or cost against the control, and how the errors are spread over the markers.
+# It cannot show how large the real platform's mismatch is, or whether fine-tuning would recover
+# it: the proxy's mismatches are ours, chosen to be plausible and documented, and a network can
+# only learn what they contain. The paper's numbers are beside ours for orientation, not as a
+# target the proxy was tuned to meet.
