@@ -47,6 +47,16 @@ class Profile:
     :ivar full_epochs, full_batch, full_physics_batch: the full-data PINN of notebook 04.
     :ivar offgrid_inputs: random inputs between the grid points on which notebook 04 checks it.
     :ivar pinn_timing: (warm-up runs, timed runs) per input of the PINN timing (the paper's 100, 500).
+    :ivar transfer_split: (train, validation, test) of the simulated pretraining set (notebook 05;
+        the paper's 931 / 199 / 201 of the 1331 configurations).
+    :ivar transfer_epochs: (supervised, physics-informed) pretraining epochs (the paper gives none).
+    :ivar proxy_protocol: (measurements, zero-input measurements, inputs measured twice) of the
+        hardware proxy's recording (the paper's 817 valid configurations).
+    :ivar experiment_split: (train, validation, test) of the recording (the paper's 571 / 122 / 124).
+    :ivar finetune_stages: (epochs, learning rate) of each fine-tuning stage (the paper's 100 at 5e-5,
+        then 50 at 1e-5).
+    :ivar finetune_alpha: alpha_phys of the fine-tuning (the paper's 0.05).
+    :ivar finetune_seeds: fine-tuning repeats (mini-batch order and physics samples) per variant.
     """
 
     name: str
@@ -68,6 +78,13 @@ class Profile:
     full_physics_batch: int
     offgrid_inputs: int
     pinn_timing: tuple[int, int]
+    transfer_split: tuple[int, int, int]
+    transfer_epochs: tuple[int, int]
+    proxy_protocol: tuple[int, int, int]
+    experiment_split: tuple[int, int, int]
+    finetune_stages: tuple[tuple[int, float], ...]
+    finetune_alpha: float
+    finetune_seeds: int
 
 
 _PROFILES: dict[str, Profile] = {
@@ -91,6 +108,13 @@ _PROFILES: dict[str, Profile] = {
         full_physics_batch=32,
         offgrid_inputs=500,
         pinn_timing=(100, 500),
+        transfer_split=(931, 199, 201),
+        transfer_epochs=(300, 200),
+        proxy_protocol=(817, 5, 110),
+        experiment_split=(571, 122, 124),
+        finetune_stages=((100, 5e-5), (50, 1e-5)),
+        finetune_alpha=0.05,
+        finetune_seeds=5,
     ),
     "smoke": Profile(
         name="smoke",
@@ -112,6 +136,13 @@ _PROFILES: dict[str, Profile] = {
         full_physics_batch=16,
         offgrid_inputs=20,
         pinn_timing=(5, 20),
+        transfer_split=(87, 19, 19),
+        transfer_epochs=(10, 2),
+        proxy_protocol=(40, 3, 5),
+        experiment_split=(28, 6, 6),
+        finetune_stages=((2, 5e-5), (1, 1e-5)),
+        finetune_alpha=0.05,
+        finetune_seeds=2,
     ),
 }
 
