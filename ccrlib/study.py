@@ -271,6 +271,7 @@ def run_study(
     only: Sequence[str] | None = None,
     out: str | os.PathLike[str] | None = None,
     notebooks_dir: str | os.PathLike[str] | None = None,
+    extra_parameters: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """Execute the study notebooks in order and write the manifest.
 
@@ -279,6 +280,8 @@ def run_study(
     :param out: results root; ``None`` -> ``$CCR_RESULTS`` -> ``<repo>/results`` (full)
         or ``<repo>/results-<profile>`` (other profiles), see :func:`results_root_for`.
     :param notebooks_dir: folder of the ``NN_*.py`` sources; ``None`` -> ``<repo>/notebooks``.
+    :param extra_parameters: further notebook parameters (strings), passed to every notebook run,
+        e.g. ``{"recording": "/data/lab.csv"}`` for notebook 05.
     :returns: the manifest (also written to ``<results root>/manifest.json``). Its
         ``"status"`` is ``"ok"`` or ``"failed"``; on failure ``manifest["failure"]``
         names the notebook and the cell. It does not raise on a notebook failure.
@@ -298,7 +301,7 @@ def run_study(
     executed_dir = results_root / "notebooks"
     executed_dir.mkdir(parents=True, exist_ok=True)
 
-    parameters = {"profile": profile}
+    parameters = {"profile": profile, **(extra_parameters or {})}
     entries = _load_previous_entries(results_root) if only is not None else {}
     version = code_version()
     for src in sources:  # planned entries first, so the manifest shows what is still to come
@@ -424,9 +427,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=None,
         help="folder of the NN_*.py sources (default: <repo>/notebooks)",
     )
+    parser.add_argument(
+        "-p",
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a further notebook parameter (a string), e.g. -p recording=/data/lab.csv for notebook 05",
+    )
     args = parser.parse_args(argv)
+    extra = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        if not sep or not name.isidentifier() or name == "profile":
+            parser.error(f"-p expects NAME=VALUE with a parameter name other than profile, got {item!r}")
+        extra[name] = value
     try:
-        manifest = run_study(profile=args.profile, only=args.only, out=args.out, notebooks_dir=args.notebooks)
+        manifest = run_study(profile=args.profile, only=args.only, out=args.out, notebooks_dir=args.notebooks,
+                             extra_parameters=extra)
     except ValueError as exc:
         parser.error(str(exc))  # exits with status 2
     if manifest["status"] != "ok":
