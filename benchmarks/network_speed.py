@@ -141,6 +141,7 @@ def new_epochs(model, u, q, config, u_box, epochs: int):
 
     from ccrlib.training import train_network
 
+    train_network(model, u, q, replace(config, epochs=0), u_box=u_box)    # warm-up (first calls in a worker)
     c0, t0 = time.process_time(), time.perf_counter()
     train_network(model, u, q, replace(config, epochs=0), u_box=u_box)
     c1, t1 = time.process_time(), time.perf_counter()

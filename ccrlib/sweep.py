@@ -84,7 +84,8 @@ def _run_task(task: SweepTask, u, q, model_overrides) -> dict:
     metrics = evaluate_predictions(model, pred, q_t[evaluate], u_t[evaluate], q_zero)
     row = asdict(task)
     row.update(metrics)
-    row.update({"train_seconds": result.seconds, "final_data_loss": result.history["data"][-1],
+    final = result.history["data"][-1] if result.history["data"] else float("nan")    # nan for 0 epochs
+    row.update({"train_seconds": result.seconds, "final_data_loss": final,
                 "lambda_phys": result.weights[0] if result.weights else None,
                 "lambda_con": result.weights[1] if result.weights else None})
     if result.grad_norms:

@@ -604,3 +604,12 @@ def test_run_sweep_order_and_determinism_across_processes(eq):
         assert _without_timing(a) == _without_timing(b)
         assert all(math.isfinite(a[k]) for k in ("rel_l2_pct", "mean_E_phys", "mean_e", "marker_rmse_mm"))
     assert serial[0]["rel_l2_pct"] != serial[1]["rel_l2_pct"]
+
+
+def test_run_task_with_zero_epochs_reports_nan_final_loss(eq):
+    """A task with no epochs (used to time a task's fixed costs) returns a row, final loss nan."""
+    model, u, q = eq
+    row = run_task(SweepTask("pinn+colloc", 28, 0.0, 0, epochs=0, n_collocation=8, collocation_batch=4),
+                   u.numpy(), q.numpy())
+    assert math.isnan(row["final_data_loss"]) and row["collocation_batch"] == 4
+    assert math.isfinite(row["rel_l2_pct"]) and row["lambda_phys"] > 0
