@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import statistics
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
-__all__ = ["Timing", "time_call"]
+__all__ = ["Timing", "time_call", "torch_threads"]
 
 
 @dataclass(frozen=True)
@@ -31,3 +32,20 @@ def time_call(fn, repeats: int = 20, warmup: int = 3) -> Timing:
         fn()
         times.append(time.perf_counter() - t)
     return Timing(statistics.median(times), min(times), repeats)
+
+
+@contextmanager
+def torch_threads(n: int):
+    """Run the block with ``n`` torch intra-op threads, restoring the previous number after.
+
+    Single-input work (one solve, one prediction) is too small to share between threads: a second
+    thread only adds synchronisation, which on a busy 2-core machine measured many times slower.
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

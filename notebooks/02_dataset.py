@@ -20,6 +20,7 @@ import pandas as pd
 import torch
 
 from ccrlib import make_platform, solve_equilibrium
+from ccrlib.benchmark import torch_threads
 from ccrlib.data import benchmark_inputs, experimental_config, load_or_generate, simulation_config
 from ccrlib.plots import save_figure
 from ccrlib.profiles import get_profile
@@ -141,6 +142,8 @@ print(f"largest marker displacement on the grid: {np.linalg.norm(disp_mm, axis=-
 #   once and cached;
 # * **the paper's solver**: Levenberg–Marquardt on E(q, u) with a three-point finite-difference
 #   Jacobian and 1e-12 tolerances, from the previous accepted equilibrium.
+#
+# All three run on one torch thread: a single input is too small to share between threads.
 
 # %%
 bench = benchmark_inputs()
@@ -161,16 +164,18 @@ def median_time(fn, repeats):
 
 
 rows = []
-for k in range(len(U_b)):
-    nb = solve_equilibrium(model, neighbour_u[k])
-    t_warm, s_warm = median_time(lambda: solve_equilibrium(model, U_b[k], q0=nb), P.solver_benchmark_repeats)
-    t_cold, s_cold = median_time(lambda: solve_equilibrium(model, U_b[k]), P.solver_benchmark_repeats)
-    rows.append({"kind": bench["kind"][k], "u": tuple(U_b[k].tolist()), "warm [ms]": 1e3 * t_warm,
-                 "cold [ms]": 1e3 * t_cold, "warm converged": bool(s_warm.converged),
-                 "cold converged": bool(s_cold.converged)})
-t0 = time.perf_counter()
-lm = solve_lm_baseline(model, U_b, q0=neighbours.q[0])
-t_lm_total = time.perf_counter() - t0
+with torch_threads(1):      # one input at a time: a second thread only adds synchronisation
+    for k in range(len(U_b)):
+        nb = solve_equilibrium(model, neighbour_u[k])
+        solve_equilibrium(model, U_b[k], q0=nb)                        # warm-up (first-call set-up)
+        t_warm, s_warm = median_time(lambda: solve_equilibrium(model, U_b[k], q0=nb), P.solver_benchmark_repeats)
+        t_cold, s_cold = median_time(lambda: solve_equilibrium(model, U_b[k]), P.solver_benchmark_repeats)
+        rows.append({"kind": bench["kind"][k], "u": tuple(U_b[k].tolist()), "warm [ms]": 1e3 * t_warm,
+                     "cold [ms]": 1e3 * t_cold, "warm converged": bool(s_warm.converged),
+                     "cold converged": bool(s_cold.converged)})
+    t0 = time.perf_counter()
+    lm = solve_lm_baseline(model, U_b, q0=neighbours.q[0])
+    t_lm_total = time.perf_counter() - t0
 for k, row in enumerate(rows):
     row["paper's LM [ms]"] = 1e3 * float(lm.seconds[k])
     row["LM accepted"] = bool(lm.accepted[k])

@@ -15,8 +15,6 @@
 profile = None  # "full" or "smoke"; None -> $CCR_PROFILE, else "full"
 
 # %%
-import time
-import warnings
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -25,7 +23,7 @@ import torch
 
 from ccrlib import make_platform, solve_equilibrium
 from ccrlib import paths
-from ccrlib.benchmark import time_call
+from ccrlib.benchmark import time_call, torch_threads
 from ccrlib.data import benchmark_inputs, input_grid, load_or_generate, simulation_config, split_indices
 from ccrlib.metrics import evaluate_predictions, relative_l2, residual_norms
 from ccrlib.networks import fast_predictor, folded_network, load_model, save_model
@@ -120,7 +118,10 @@ acc
 # * **the paper's solver**: LM with three-point finite differences (notebook 02);
 # * **our solver**, cold (from the model's cached zero-input equilibrium) and warm (from the
 #   equilibrium of a neighbouring grid input);
-# * **hybrid**: our solver started from the PINN's prediction.
+# * **hybrid**: our solver started from the PINN's prediction, one input at a time and as one batch.
+#
+# Single-input timings run on one torch thread (an input is too small to share between threads);
+# the batch and the throughput below use both.
 
 # %%
 bench = benchmark_inputs()
@@ -139,27 +140,28 @@ def per_input_median(fn, inputs, warmup, repeats):
     return float(np.median(out))
 
 
-t_pinn = per_input_median(predictor, U_b.numpy(), warm_up, timed)
-q_pinn = torch.from_numpy(np.stack([predictor(x) for x in U_b.numpy()]))
-assert torch.allclose(q_pinn, net.predict(U_b, warn=False), rtol=0, atol=1e-12)
-t_predict = per_input_median(lambda x: net.predict(x, warn=False), U_b, warm_up, timed)
-print(f"PINN forward: {t_pinn * 1e3:.4f} ms median; predict(): {t_predict * 1e3:.4f} ms")
-
 solve_equilibrium(model, torch.zeros(4, dtype=torch.float64))   # the model's cached reference
 neighbour_u = U_b - torch.sign(U_b) * (torch.abs(U_b) == torch.abs(U_b).max(dim=1, keepdim=True).values).double()
 neighbours = solve_equilibrium(model, neighbour_u)
 rows = {"cold": [], "warm": [], "hybrid": []}
 q_out = {"cold": [], "warm": [], "hybrid": []}
-for k in range(k_b):
-    nb = solve_equilibrium(model, neighbour_u[k])
-    for name, start in (("cold", None), ("warm", nb), ("hybrid", q_pinn[k])):
-        t = time_call(lambda: solve_equilibrium(model, U_b[k], q0=start), repeats=P.solver_benchmark_repeats, warmup=1)
-        rows[name].append(t.median)
-        q_out[name].append(solve_equilibrium(model, U_b[k], q0=start).q)
-lm = solve_lm_baseline(model, U_b, q0=neighbours.q[0])
-t0 = time.perf_counter()
+with torch_threads(1):      # one input at a time: a second thread only adds synchronisation
+    t_pinn = per_input_median(predictor, U_b.numpy(), warm_up, timed)
+    q_pinn = torch.from_numpy(np.stack([predictor(x) for x in U_b.numpy()]))
+    assert torch.allclose(q_pinn, net.predict(U_b, warn=False), rtol=0, atol=1e-12)
+    t_predict = per_input_median(lambda x: net.predict(x, warn=False), U_b, warm_up, timed)
+    print(f"PINN forward: {t_pinn * 1e3:.4f} ms median; predict(): {t_predict * 1e3:.4f} ms")
+    for k in range(k_b):
+        nb = solve_equilibrium(model, neighbour_u[k])
+        for name, start in (("cold", None), ("warm", nb), ("hybrid", q_pinn[k])):
+            t = time_call(lambda: solve_equilibrium(model, U_b[k], q0=start), repeats=P.solver_benchmark_repeats, warmup=1)
+            rows[name].append(t.median)
+            q_out[name].append(solve_equilibrium(model, U_b[k], q0=start).q)
+    lm = solve_lm_baseline(model, U_b, q0=neighbours.q[0])
+# The batch of all benchmark inputs at once, on both threads; per-input time = batch time / inputs.
 hybrid_batch = solve_equilibrium(model, U_b, q0=q_pinn)
-t_hybrid_batch = (time.perf_counter() - t0) / k_b
+t_hybrid_batch = time_call(lambda: solve_equilibrium(model, U_b, q0=q_pinn), repeats=P.solver_benchmark_repeats,
+                           warmup=1).median / k_b
 
 
 def summarize(name, q, median_s):

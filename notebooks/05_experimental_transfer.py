@@ -212,6 +212,18 @@ print(f"data: {source}. Ours: seed-0 run (mean ± std over {P.finetune_seeds} fi
 table4_view
 
 # %% [markdown]
+# What do the physics terms add? The same seed gives the two variants the same mini-batches, so
+# the per-seed difference of the test RMSE isolates them:
+
+# %%
+paired = runs.pivot(index="seed", columns="model", values="rmse_mm")
+diff = paired["after fine-tuning"] - paired["fine-tuned without physics terms (control)"]
+noise_floor = 1e3 * np.sqrt(3) * proxy.marker_noise if recording is None else float("nan")
+print(f"test RMSE with minus without physics terms: {1e3 * diff.mean():+.2f} ± {1e3 * diff.std():.2f} µm "
+      f"over {len(diff)} seeds (RMSE after fine-tuning {paired['after fine-tuning'].mean():.4f} mm"
+      + (f"; the proxy's marker noise alone gives about {noise_floor:.3f} mm)" if recording is None else ")"))
+
+# %% [markdown]
 # ## Fig. 4: marker RMSE per marker
 
 # %%
@@ -236,17 +248,18 @@ per_marker
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(8, 4), sharex=True, sharey=True)
 measured = 1e3 * test.dp.reshape(-1, 8, 3).numpy()
+lim = 1.1 * max(np.abs(measured).max(), *(1e3 * float(predictions[n].abs().max()) for n in order))
 for ax, name, tag in zip(axes, ("before fine-tuning", "after fine-tuning"), "ab"):
     pred = 1e3 * predictions[name].numpy()
     for c, axis in enumerate("xyz"):
         ax.scatter(measured[..., c].ravel(), pred[..., c].ravel(), s=4, alpha=0.5, label=f"Δ{axis}")
-    lim = np.abs(measured).max() * 1.1
     ax.plot([-lim, lim], [-lim, lim], "k--", lw=0.8)
     ax.set_title(f"({tag}) {name}: R² = {metrics[name]['r2']:.3f}", fontsize=9)
     ax.set_xlabel(f"measured displacement [mm] ({'synthetic proxy' if rec.synthetic else 'measured'})")
     ax.set_aspect("equal")
 axes[0].set_ylabel("predicted displacement [mm]")
 axes[0].legend(fontsize=7)
+fig.suptitle(f"test configurations of the {source}", fontsize=9)
 fig.tight_layout()
 save_figure(fig, "fig5_measured_vs_predicted")
 plt.show()
@@ -260,5 +273,9 @@ plt.show()
 # physics terms add or cost against the control, and how the errors are spread over the markers.
 # It cannot show how large the real platform's mismatch is, or whether fine-tuning would recover
 # it: the proxy's mismatches are ours, chosen to be plausible and documented, and a network can
-# only learn what they contain. The paper's numbers are beside ours for orientation, not as a
-# target the proxy was tuned to meet.
+# only learn what they contain. The proxy's magnitudes were chosen from plausible ranges, not
+# fitted to the paper's numbers (one, the tendon compliance, was raised towards a real thread's
+# value after a first run); the paper's numbers are beside ours for orientation only. On the proxy
+# the fine-tuned network reaches the measurement noise, so the physics terms, at the paper's small
+# weight and sparse schedule, have little left to improve; what they do on a real platform, whose
+# mismatch need not be learnable from a few hundred samples, the proxy cannot say.

@@ -89,7 +89,7 @@ def test_q_ref_term_and_no_physics(model, sim):
     with torch.no_grad():
         _, q_std = net(net.standardize_dl(data.dl))
     terms = loss_terms(model, net, ref, data.dl, data.dp, q_ref=q_std)
-    assert set(terms) == {"p", "q"} and float(terms["q"]) == 0.0
+    assert set(terms) == {"p", "q"} and float(terms["q"].detach()) == 0.0
 
 
 def test_calibrated_weights(model, sim):
