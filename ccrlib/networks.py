@@ -251,6 +251,13 @@ def save_model(model: ShapeNetwork, path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"format": "ccrlib.ShapeNetwork/1", "config": asdict(model.config), "meta": model.meta,
             "state_dict": model.state_dict()}
+    return save_blob(blob, path)
+
+
+def save_blob(blob: dict, path) -> Path:
+    """``torch.save(blob)`` atomically: a temporary file in the same folder, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".partial", dir=path.parent)
     os.close(fd)
     try:
@@ -262,11 +269,11 @@ def save_model(model: ShapeNetwork, path) -> Path:
     return path
 
 
-def load_model(path, expect: dict | None = None) -> ShapeNetwork:
-    """Load a :class:`ShapeNetwork` saved by :func:`save_model`.
+def load_blob(path, fmt: str) -> dict:
+    """The dict saved by :func:`save_blob` at ``path``, checked to carry ``"format": fmt``.
 
-    ``expect`` (optional) maps meta keys to required values, e.g. ``{"platform": digest}``; a
-    mismatch, or a file that is not such a model, raises :class:`ModelFileError`.
+    Raises ``FileNotFoundError`` for a missing file and :class:`ModelFileError` for anything else
+    that is not such a file.
     """
     path = Path(path)
     try:
@@ -275,8 +282,19 @@ def load_model(path, expect: dict | None = None) -> ShapeNetwork:
         raise
     except Exception as exc:
         raise ModelFileError(f"{path}: not a readable model file ({exc})") from exc
-    if not isinstance(blob, dict) or blob.get("format") != "ccrlib.ShapeNetwork/1":
-        raise ModelFileError(f"{path}: not a ccrlib ShapeNetwork file")
+    if not isinstance(blob, dict) or blob.get("format") != fmt:
+        raise ModelFileError(f"{path}: not a ccrlib {fmt.split('.')[-1].split('/')[0]} file")
+    return blob
+
+
+def load_model(path, expect: dict | None = None) -> ShapeNetwork:
+    """Load a :class:`ShapeNetwork` saved by :func:`save_model`.
+
+    ``expect`` (optional) maps meta keys to required values, e.g. ``{"platform": digest}``; a
+    mismatch, or a file that is not such a model, raises :class:`ModelFileError`.
+    """
+    path = Path(path)
+    blob = load_blob(path, "ccrlib.ShapeNetwork/1")
     try:
         cfg = blob["config"]
         config = NetworkConfig(cfg["n_inputs"], cfg["n_outputs"], tuple(cfg["hidden"]), cfg["activation"])

@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
-import tempfile
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
@@ -456,33 +454,18 @@ _FORMAT = "ccrlib.TransferNetwork/1"
 
 def save_transfer_model(net: TransferNetwork, path) -> Path:
     """Save weights, normalisation, widths and meta data atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    from .networks import save_blob
+
     blob = {"format": _FORMAT, "hidden": list(net.hidden), "meta": net.meta, "state_dict": net.state_dict()}
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".partial", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return save_blob(blob, path)
 
 
 def load_transfer_model(path) -> TransferNetwork:
     """Load a :class:`TransferNetwork`; a file that is not one raises ``ccrlib.networks.ModelFileError``."""
-    from .networks import ModelFileError
+    from .networks import ModelFileError, load_blob
 
     path = Path(path)
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as exc:
-        raise ModelFileError(f"{path}: not a readable model file ({exc})") from exc
-    if not isinstance(blob, dict) or blob.get("format") != _FORMAT:
-        raise ModelFileError(f"{path}: not a ccrlib TransferNetwork file")
+    blob = load_blob(path, _FORMAT)
     try:
         sd = blob["state_dict"]
         net = TransferNetwork({k: sd[k] for k in ("dl_mean", "dl_std", "dp_mean", "dp_std", "q_mean", "q_std",
