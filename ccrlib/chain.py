@@ -158,10 +158,14 @@ class ClosedChainModel:
             return ChainState(q, q_loc, bases, g_rel, None, None, e, None)
         # Body Jacobians of the rod tips w.r.t. their own coordinates, Ad_{g_tip}^-1 sum_k Y_k,
         # placed in the columns of q; the object's also moves with its free joint.
-        J_tip = Ad_inv_apply(tips_rel, Y.sum(-3)) @ self._sel                   # (..., 3, 6, n)
+        # (Products with constant matrices are written so that torch folds them into one matrix
+        # product over the batch, rather than a batched product of many small matrices.)
+        J_tip = torch.einsum("...rim,rmn->...rin", Ad_inv_apply(tips_rel, Y.sum(-3)), self._sel)  # (..., 3, 6, n)
         JB1 = T_pose @ self._sel_pose
-        JA = torch.stack([J_tip[..., ARM1, :, :], self._ad_inv_offset @ J_tip[..., ARM2, :, :]], dim=-3)
-        JB = torch.stack([JB1, J_tip[..., OBJ, :, :] + Ad_inv(tips_rel[..., OBJ, :, :]) @ JB1], dim=-3)
+        JA = torch.stack([J_tip[..., ARM1, :, :], torch.einsum("ij,...jn->...in", self._ad_inv_offset,
+                                                               J_tip[..., ARM2, :, :])], dim=-3)
+        JB = torch.stack([JB1, J_tip[..., OBJ, :, :] + (Ad_inv(tips_rel[..., OBJ, :, :]) @ T_pose) @ self._sel_pose],
+                         dim=-3)
         A = (Ad(gBA) @ JA - JB).reshape(*lead, 12, self.n)
         return ChainState(q, q_loc, bases, g_rel, Y, T_pose, e, A)
 

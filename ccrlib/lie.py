@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import math
 
 import torch
 
 __all__ = [
     "skew", "unskew", "hat", "vee", "ad", "coad", "Ad", "Ad_inv", "coAd", "inv_se3",
-    "exp_se3", "log_se3", "dexp", "ad_apply", "se3_coefficients", "dexp_coefficients", "dexp_apply", "Ad_apply", "Ad_inv_apply", "rotation_y",
+    "exp_se3", "log_se3", "dexp", "ad_apply", "se3_coefficients", "dexp_coefficients", "dexp_apply", "Ad_apply", "Ad_dexp_apply", "Ad_inv_apply", "rotation_y",
 ]
 
 _F64 = torch.float64
@@ -245,8 +246,9 @@ def exp_se3(xi: torch.Tensor, coefficients: torch.Tensor | None = None) -> torch
     # R = (1 - b t) I + a W + b w w^T and V = (1 - c t) I + b W + c w w^T, since W^2 = w w^T - t I:
     # both as one product of their coefficients with the basis [I, W, w w^T].
     coef = (torch.cat([abc, abc * t[..., None]], dim=-1) @ _EXP_COEF_MAP + _EXP_ONE).reshape(*t.shape, 2, 3)
-    basis = torch.stack([_EYE3.expand(*t.shape, 3, 3), skew(w), w[..., :, None] * w[..., None, :]], dim=-3)
-    RV = (coef @ basis.reshape(*t.shape, 3, 9)).reshape(*t.shape, 2, 3, 3)
+    # (Written as broadcast products rather than a batched (2, 3) @ (3, 9) product: faster on CPU.)
+    RV = (coef[..., 0, None] * _EYE3.reshape(9) + coef[..., 1, None] * skew(w).reshape(*t.shape, 1, 9)
+          + coef[..., 2, None] * (w[..., :, None] * w[..., None, :]).reshape(*t.shape, 1, 9)).reshape(*t.shape, 2, 3, 3)
     Rp = torch.cat([RV[..., 0, :, :], RV[..., 1, :, :] @ xi[..., 3:, None]], dim=-1)
     return torch.cat([Rp, _BOTTOM.expand(*t.shape, 1, 4)], dim=-2)
 
@@ -332,6 +334,71 @@ def dexp_coefficients(xi: torch.Tensor) -> torch.Tensor:
     return se3_coefficients(xi)[..., 3:]
 
 
+def _batch_last(xi: torch.Tensor, Y: torch.Tensor, lead) -> tuple[list, list]:
+    """xi (..., k) and Y (..., 6, m) broadcast to ``lead``, as lists of their rows in (m, B) layout.
+
+    The rows of Y are contiguous (m, B) tensors and those of xi (B,) expanded to (m, B) (so that
+    the products below need no broadcast reductions in their backward pass). The small-matrix
+    products are then elementwise products of rows: on CPU a few cache-sized vectorised loops over
+    the batch, instead of torch's per-matrix kernel for batches of tiny matrices.
+    """
+    B, m = math.prod(lead), Y.shape[-1]
+    x = xi.expand(*lead, xi.shape[-1]).reshape(B, xi.shape[-1]).t().contiguous()
+    Yt = Y.expand(*lead, 6, m).reshape(B, 6, m).permute(1, 2, 0).contiguous()
+    return list(x[:, None, :].expand(x.shape[0], m, B).unbind(0)), list(Yt.unbind(0))
+
+
+def _from_batch_last(rows, lead) -> torch.Tensor:
+    """Six (m, B) rows -> (..., 6, m)."""
+    out = torch.stack(rows, dim=0)                                    # (6, m, B)
+    return out.permute(2, 0, 1).reshape(*lead, 6, out.shape[1])
+
+
+def _ad_rows(x, y):
+    """Rows of ``ad_x @ Y`` from the rows of x and Y (6 of (m, B) each).
+
+    The sums follow the order of the rows of ad(x) = [[w^, 0], [v^, w^]] (zero entries skipped).
+    """
+    w0, w1, w2, v0, v1, v2 = x
+    a0, a1, a2, b0, b1, b2 = y
+    return [w1 * a2 - w2 * a1, w2 * a0 - w0 * a2, w0 * a1 - w1 * a0,
+            v1 * a2 - v2 * a1 - w2 * b1 + w1 * b2,
+            v2 * a0 - v0 * a2 + w2 * b0 - w0 * b2,
+            v0 * a1 - v1 * a0 - w1 * b0 + w0 * b1]
+
+
+def _dexp_rows(x, f, y):
+    """Rows of ``dexp(x) @ Y = Y + sum_k f_k ad_x^k Y`` (x, f, y as lists of rows)."""
+    out, term = y, y
+    for k in range(4):
+        term = _ad_rows(x, term)
+        out = [o + f[k] * t for o, t in zip(out, term)]
+    return out
+
+
+def _Ad_rows(Rp, y):
+    """Rows of ``Ad_g @ Y = [R Ya; p^ R Ya + R Yb]``; Rp the 12 rows (R row-major, then p) of g."""
+    R, (p0, p1, p2) = Rp[:9], Rp[9:]
+    a0, a1, a2, b0, b1, b2 = y
+    ra = [R[3 * i] * a0 + R[3 * i + 1] * a1 + R[3 * i + 2] * a2 for i in range(3)]
+    rb = [R[3 * i] * b0 + R[3 * i + 1] * b1 + R[3 * i + 2] * b2 for i in range(3)]
+    return ra + [p1 * ra[2] - p2 * ra[1] + rb[0], p2 * ra[0] - p0 * ra[2] + rb[1], p0 * ra[1] - p1 * ra[0] + rb[2]]
+
+
+def _pose_rows(g: torch.Tensor) -> torch.Tensor:
+    """(..., 4, 4) -> (..., 12): R row-major, then p."""
+    return torch.cat([g[..., :3, :3].reshape(*g.shape[:-2], 9), g[..., :3, 3]], dim=-1)
+
+
+# Below this many entries (batch x columns) the row form costs more in per-operation overhead than
+# it saves, and the products with ad_xi and R are used instead.
+_ROWS_MIN = 2048
+
+
+def _use_rows(lead, Y: torch.Tensor) -> bool:
+    return math.prod(lead) * Y.shape[-1] >= _ROWS_MIN
+
+
 def dexp_apply(xi: torch.Tensor, Y: torch.Tensor, coefficients: torch.Tensor | None = None) -> torch.Tensor:
     """``dexp(xi) @ Y`` by repeated products with ad_xi: (..., 6), (..., 6, m) -> (..., 6, m).
 
@@ -339,20 +406,40 @@ def dexp_apply(xi: torch.Tensor, Y: torch.Tensor, coefficients: torch.Tensor | N
     :func:`se3_coefficients`) of xi.
     """
     _check_last(xi, 6, "xi")
-    f = (dexp_coefficients(xi) if coefficients is None else coefficients[..., -4:])[..., None, None]
-    A = ad(xi)
-    out, term = Y, Y
-    for k in range(4):
-        term = A @ term
-        out = out + f[..., k, :, :] * term
-    return out
+    f = dexp_coefficients(xi) if coefficients is None else coefficients[..., -4:]
+    lead = torch.broadcast_shapes(xi.shape[:-1], f.shape[:-1], Y.shape[:-2])
+    if not _use_rows(lead, Y):
+        A, out, term = ad(xi), Y, Y
+        for k in range(4):
+            term = A @ term
+            out = out + f[..., k, None, None] * term
+        return out
+    xf, Yt = _batch_last(torch.cat([xi.expand(*lead, 6), f.expand(*lead, 4)], dim=-1), Y, lead)
+    return _from_batch_last(_dexp_rows(xf[:6], xf[6:], Yt), lead)
 
 
 def Ad_apply(g: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
     """``Ad_g @ Y = [R Ya; p^ R Ya + R Yb]``: (..., 4, 4), (..., 6, m) -> (..., 6, m)."""
-    R = g[..., :3, :3]
-    ra = R @ Y[..., :3, :]
-    return torch.cat([ra, skew(g[..., :3, 3]) @ ra + R @ Y[..., 3:, :]], dim=-2)
+    lead = torch.broadcast_shapes(g.shape[:-2], Y.shape[:-2])
+    if not _use_rows(lead, Y):
+        R = g[..., :3, :3]
+        ra = R @ Y[..., :3, :]
+        return torch.cat([ra, skew(g[..., :3, 3]) @ ra + R @ Y[..., 3:, :]], dim=-2)
+    gt, Yt = _batch_last(_pose_rows(g), Y, lead)
+    return _from_batch_last(_Ad_rows(gt, Yt), lead)
+
+
+def Ad_dexp_apply(g: torch.Tensor, xi: torch.Tensor, Y: torch.Tensor,
+                  coefficients: torch.Tensor | None = None) -> torch.Tensor:
+    """``Ad_g @ dexp(xi) @ Y`` (= ``Ad_apply(g, dexp_apply(xi, Y, coefficients))``) in one pass."""
+    _check_last(xi, 6, "xi")
+    f = dexp_coefficients(xi) if coefficients is None else coefficients[..., -4:]
+    lead = torch.broadcast_shapes(g.shape[:-2], xi.shape[:-1], f.shape[:-1], Y.shape[:-2])
+    if not _use_rows(lead, Y):
+        return Ad_apply(g, dexp_apply(xi, Y, f))
+    packed = torch.cat([_pose_rows(g).expand(*lead, 12), xi.expand(*lead, 6), f.expand(*lead, 4)], dim=-1)
+    xf, Yt = _batch_last(packed, Y, lead)
+    return _from_batch_last(_Ad_rows(xf[:12], _dexp_rows(xf[12:18], xf[18:], Yt)), lead)
 
 
 def Ad_inv_apply(g: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from .bases import StrainBasis
-from .lie import Ad_apply, Ad_inv_apply, ad, ad_apply, dexp_apply, exp_se3, se3_coefficients, skew
+from .lie import Ad_dexp_apply, Ad_inv_apply, ad, ad_apply, dexp_apply, exp_se3, se3_coefficients, skew
 
 __all__ = ["RodSection", "quadrature_grid", "RodStack", "OpenRod", "REFERENCE_STRAIN"]
 
@@ -227,7 +227,7 @@ class RodStack:
         Y = T_base = None
         if jacobian:
             f_steps = coef if base_twist is None else coef[..., :-1, :].reshape(*omega.shape[:-1], 7)
-            Y = Ad_apply(g[..., :-1, :, :], dexp_apply(omega, Z, f_steps))
+            Y = Ad_dexp_apply(g[..., :-1, :, :], omega, Z, f_steps)
             if base_twist is not None:
                 # dexp(-x) has the coefficients of dexp(x): they are even in the angle.
                 T_base = dexp_apply(-base_twist, torch.eye(6, dtype=_F64).expand(*lead, 6, 6), coef[..., -1, :])
