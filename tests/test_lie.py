@@ -324,3 +324,19 @@ def test_autograd_matches_finite_differences(angle):
         J = torch.autograd.functional.jacobian(f, x)
         assert torch.isfinite(J).all()
         torch.testing.assert_close(J, central_difference(f, x), rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("batch", [3, 700])      # 700 x 6 columns takes the batch-last row path
+def test_applied_products_equal_the_matrices(batch):
+    """dexp_apply, Ad_apply and Ad_dexp_apply against explicit 6x6 matrices, on both code paths."""
+    gen = torch.Generator().manual_seed(batch)
+    xi = torch.randn(batch, 6, dtype=F64, generator=gen)
+    g = lie.exp_se3(torch.randn(batch, 6, dtype=F64, generator=gen))
+    Y = torch.randn(batch, 6, 6, dtype=F64, generator=gen)
+    D, A = lie.dexp(xi), lie.Ad(g)
+    scale = float(Y.abs().max())
+    torch.testing.assert_close(lie.dexp_apply(xi, Y), D @ Y, rtol=0, atol=1e-13 * scale)
+    torch.testing.assert_close(lie.Ad_apply(g, Y), A @ Y, rtol=0, atol=1e-13 * scale)
+    torch.testing.assert_close(lie.Ad_dexp_apply(g, xi, Y), A @ D @ Y, rtol=0, atol=1e-13 * scale)
+    torch.testing.assert_close(lie.Ad_dexp_apply(g, xi, Y, lie.se3_coefficients(xi)), A @ D @ Y, rtol=0,
+                               atol=1e-13 * scale)
