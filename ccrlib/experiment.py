@@ -33,7 +33,6 @@ import json
 import math
 import os
 import tempfile
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,6 +43,7 @@ from . import paths
 
 __all__ = ["MARKER_NAMES", "RECORDING_COLUMNS", "RecordingError", "Recording", "pair_displacements",
            "experimental_inputs", "input_identifier", "load_recording", "write_recording", "group_split",
+           "split_sizes", "PAPER_SPLIT",
            "HardwareProxy", "proxy_model", "record_proxy", "load_or_record_proxy"]
 
 _F64 = torch.float64
@@ -147,7 +147,9 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
         RecordingError naming the line and column of the first problem: a missing or duplicated
         column, a column in the wrong unit, a non-numeric or missing value (a missing marker),
         an unknown input identifier, commanded inputs that do not match it, a duplicated
-        (input_id, repeat), or no zero-input measurement.
+        (input_id, repeat), no zero-input measurement, another format version in the header,
+        the zero input's tendon displacements not zero, repeats of one input with different
+        commanded displacements, or values whose size says they are in another unit.
     """
     path = Path(path)
     src = str(path)
@@ -158,6 +160,8 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
             key, _, value = line[1:].partition(":")
             if key.strip():
                 meta[key.strip()] = value.strip()
+            if key.strip() == "format" and value.strip() != FORMAT:
+                _fail(number, None, f"format {value.strip()!r}; this loader reads {FORMAT!r}", src)
             continue
         if first_line is None:
             if not line.strip():
@@ -190,11 +194,12 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
         if len(row) != len(header):
             _fail(line, None, f"{len(row)} fields, the header has {len(header)}", src)
         iid = row[seen["input_id"]].strip()
-        if not (len(iid) == 5 and iid[0] == "G" and iid[1:].isdigit() and int(iid[1:]) < len(grid)):
+        if not (len(iid) == 5 and iid[0] == "G" and iid[1:].isascii() and iid[1:].isdigit()
+                and int(iid[1:]) < len(grid)):
             _fail(line, "input_id", f"unknown input identifier {iid!r} (the grid has G0000 to "
                   f"{input_identifier(len(grid) - 1)})", src)
         rep = row[seen["repeat"]].strip()
-        if not rep.isdigit():
+        if not (rep.isascii() and rep.isdigit()):
             _fail(line, "repeat", f"{rep!r} is not a non-negative integer", src)
         key = (iid, int(rep))
         if key in first_of:
@@ -218,13 +223,40 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
             _fail(line, "u1_N", f"commanded inputs {u_row.tolist()} do not match {iid} = {grid[index[r]].tolist()}", src)
     if n_rows == 0:
         _fail(first_line, None, "no measurements after the header", src)
-    u = values[:, :4]
+    u = grid[index]                       # the commanded inputs, exactly (checked against the file above)
     dl = 1e-3 * values[:, 4:7]
     markers = 1e-3 * values[:, 7:].reshape(-1, 8, 3)
     zero = np.all(u == 0, axis=1)
     if not zero.any():
         _fail(None, None, "no zero-input measurement (all u = 0): eq. (32) needs the zero-input markers", src)
+    _check_plausible(index, dl, markers, zero, first_line, src)
     return Recording(np.array(ids), index, repeat, u, dl, markers, markers[zero].mean(axis=0), meta, src)
+
+
+def _check_plausible(index, dl, markers, zero, first_line: int, src: str) -> None:
+    """Catch values in the wrong unit under the right header, and broken invariants of the format:
+    the zero input's tendon displacements are 0 and every repeat of an input has the same
+    (commanded) displacements."""
+    def line(row) -> int:
+        return first_line + 1 + int(row)
+
+    big = np.flatnonzero(np.abs(dl).max(axis=1) > 5e-3)
+    if len(big):
+        _fail(line(big[0]), "dl1_mm", f"a tendon displacement of {1e3 * np.abs(dl[big[0]]).max():g} mm: "
+              "more than 5 mm, is the file in micrometres?", src)
+    off = np.flatnonzero(zero & (np.abs(dl).max(axis=1) > 1e-9))
+    if len(off):
+        _fail(line(off[0]), "dl1_mm", "the zero input's tendon displacements must be 0 (they are relative to it)", src)
+    for g in np.unique(index):
+        rows = np.flatnonzero(index == g)
+        differ = rows[np.abs(dl[rows] - dl[rows[0]]).max(axis=1) > 1e-9]
+        if len(differ):
+            _fail(line(differ[0]), "dl1_mm", f"repeats of {input_identifier(g)} have different commanded tendon "
+                  f"displacements (first on line {line(rows[0])})", src)
+    extent = np.abs(markers).max()
+    if extent > 2.0 or extent < 5e-3:
+        _fail(None, _MARKER_COLS[0], f"marker positions up to {1e3 * extent:g} mm: the platform spans about 630 mm; "
+              "is the file in metres or micrometres?", src)
 
 
 def write_recording(path, input_index, repeat, u, dl, markers, meta: dict) -> Path:
@@ -254,6 +286,16 @@ def write_recording(path, input_index, repeat, u, dl, markers, meta: dict) -> Pa
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+PAPER_SPLIT = (571, 122, 124)       # the paper's partition of its 817 recordings (Sec. V-D)
+
+
+def split_sizes(n: int, like=PAPER_SPLIT) -> tuple[int, int, int]:
+    """(train, validation, test) row counts for ``n`` rows in the proportions of ``like``."""
+    total = sum(like)
+    val, test = round(n * like[1] / total), round(n * like[2] / total)
+    return n - val - test, val, test
 
 
 def group_split(groups, sizes, seed: int = 0, keep_in_first=None) -> dict[str, np.ndarray]:
@@ -522,8 +564,8 @@ def record_proxy(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS, path=None, 
             slope = G_geo * moving[:, None, :] + proxy.tendon_compliance * torch.eye(3, dtype=_F64)
             T = T + torch.linalg.solve(slope, miss[..., None])[..., 0]
         else:
-            warnings.warn(f"record_proxy: the stroke balance missed by up to {float(miss.abs().max()):.2e} m "
-                          f"after {max_iter} iterations", RuntimeWarning, stacklevel=2)
+            raise RuntimeError(f"record_proxy: the stroke balance missed by up to {float(miss.abs().max()):.2e} m "
+                               f"after {max_iter} iterations; nothing was written")
         if not bool(sol.converged.all()):
             raise RuntimeError(f"record_proxy: {int((~sol.converged).sum())} proxy equilibria did not converge")
 

@@ -141,14 +141,18 @@ class Reference:
 
 
 def simulation_transfer_data(model, dataset) -> tuple[TransferData, Reference]:
-    """Delta l, Delta p, u and q of a simulated dataset (``ccrlib.data.Dataset``), relative to its
-    zero-input sample, and the zero-input reference."""
-    u = torch.as_tensor(dataset.u, dtype=_F64)
-    q = torch.as_tensor(dataset.q, dtype=_F64)
-    zero = int(np.flatnonzero((dataset.u == 0).all(axis=1))[0])
+    """Delta l, Delta p, u and q of the accepted samples of a simulated dataset (``ccrlib.data.Dataset``),
+    relative to its zero-input sample, and the zero-input reference."""
+    keep = np.flatnonzero(dataset.accepted)                 # the paper's acceptance filter (Sec. IV-A)
+    u = torch.as_tensor(dataset.u[keep], dtype=_F64)
+    q = torch.as_tensor(dataset.q[keep], dtype=_F64)
+    zeros = np.flatnonzero((dataset.u[keep] == 0).all(axis=1))
+    if len(zeros) == 0:
+        raise ValueError("the dataset has no accepted zero-input sample: Delta l and Delta p are relative to it")
+    zero = int(zeros[0])
     with torch.no_grad():
         dl = pair_displacements(model, q, q[zero])[:, :3]
-        m = torch.as_tensor(dataset.markers, dtype=_F64).reshape(-1, 24)
+        m = torch.as_tensor(dataset.markers[keep], dtype=_F64).reshape(-1, 24)
     return TransferData(dl, m - m[zero], u, q, "simulation"), Reference(q[zero].clone(), m[zero].clone())
 
 
@@ -407,7 +411,7 @@ def fine_tune(model, ref: Reference, pretrained: TransferNetwork, train: Transfe
     net.meta = dict(pretrained.meta, fine_tuning=asdict(config), data=train.label)
     opt = torch.optim.AdamW(net.parameters(), lr=config.stages[0][1], weight_decay=config.weight_decay)
     history = {"epoch_lr": [], "loss": [], "validation_rmse_mm": []}
-    best = (_rmse_mm(net, validation), copy.deepcopy(net.state_dict()), 0)
+    best = (math.inf, None, -1)             # selection among the fine-tuning epochs (Sec. V-D)
     t0 = time.perf_counter()
     step = 0
     total = sum(e for e, _ in config.stages)
@@ -443,7 +447,8 @@ def fine_tune(model, ref: Reference, pretrained: TransferNetwork, train: Transfe
                 best = (rmse, copy.deepcopy(net.state_dict()), epoch)
             bar.update(1)
     bar.close()
-    net.load_state_dict(best[1])
+    if best[1] is not None:
+        net.load_state_dict(best[1])
     net.meta.update({"selected_epoch": best[2], "validation_rmse_mm": best[0]})
     net.eval()
     return TransferResult(net, weights, history, best[2], best[0], time.perf_counter() - t0)

@@ -28,7 +28,8 @@ import torch
 
 from ccrlib import make_platform, paths
 from ccrlib.data import experimental_config, load_or_generate
-from ccrlib.experiment import MARKER_NAMES, HardwareProxy, group_split, load_or_record_proxy, load_recording
+from ccrlib.experiment import (MARKER_NAMES, HardwareProxy, group_split, load_or_record_proxy, load_recording,
+                               split_sizes)
 from ccrlib.networks import n_parameters
 from ccrlib.paper import paper_table, paper_values
 from ccrlib.plots import save_figure
@@ -122,11 +123,13 @@ if recording is None:
     print(f"hardware proxy recording ({'cached' if reused else 'recorded'}): {rec.source}")
     display(mismatch)
 else:
-    rec = load_recording(recording, P.dataset_levels)
+    rec = load_recording(recording)          # indexed on the experimental grid of platform.md
 source = "SYNTHETIC hardware proxy" if rec.synthetic else "measured recording"
 exp = recording_transfer_data(rec)
 zero_id = rec.input_id[(rec.u == 0).all(axis=1)][0]
-exp_rows = group_split(rec.input_id, P.experiment_split, seed=0, keep_in_first=zero_id)
+# The paper's 571 / 122 / 124 for the proxy's 817 rows; the same proportions for a lab's own file.
+sizes = P.experiment_split if recording is None else split_sizes(len(rec))
+exp_rows = group_split(rec.input_id, sizes, seed=0, keep_in_first=zero_id)
 exp_parts = {k: exp.subset(v) for k, v in exp_rows.items()}
 ids, counts = np.unique(rec.input_id, return_counts=True)
 print(f"{source}: {len(rec)} configurations of {len(ids)} inputs ({int((counts > 1).sum())} measured more than "
@@ -218,7 +221,9 @@ table4_view
 # %%
 paired = runs.pivot(index="seed", columns="model", values="rmse_mm")
 diff = paired["after fine-tuning"] - paired["fine-tuned without physics terms (control)"]
-noise_floor = 1e3 * np.sqrt(3) * proxy.marker_noise if recording is None else float("nan")
+# Each measured displacement carries the noise of its own measurement and of the mean of the
+# zero-input measurements (eq. 32).
+noise_floor = 1e3 * np.sqrt(3 * (1 + 1 / proxy.n_zero)) * proxy.marker_noise if recording is None else float("nan")
 print(f"test RMSE with minus without physics terms: {1e3 * diff.mean():+.2f} ± {1e3 * diff.std():.2f} µm "
       f"over {len(diff)} seeds (RMSE after fine-tuning {paired['after fine-tuning'].mean():.4f} mm"
       + (f"; the proxy's marker noise alone gives about {noise_floor:.3f} mm)" if recording is None else ")"))

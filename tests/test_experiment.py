@@ -60,8 +60,9 @@ def _write_small(path, n_zero=2, meta=None):
     index = np.array([13] * n_zero + [0, 5, 5, 26])
     repeat = np.array(list(range(n_zero)) + [0, 0, 1, 0])
     rng = np.random.default_rng(1)
-    dl = rng.normal(0, 1e-5, size=(len(index), 3))
-    markers = rng.normal(0, 0.1, size=(len(index), 8, 3))
+    dl_of = {g: (np.zeros(3) if g == 13 else rng.normal(0, 1e-5, size=3)) for g in np.unique(index)}
+    dl = np.stack([dl_of[g] for g in index])          # commanded: 0 at the zero input, equal for repeats
+    markers = 0.3 + rng.normal(0, 0.1, size=(len(index), 8, 3))
     write_recording(path, index, repeat, grid[index], dl, markers, meta or {"synthetic": "true"})
     return index, repeat, grid[index], dl, markers
 
@@ -285,3 +286,71 @@ def test_proxy_without_mismatch_reproduces_the_nominal_model(tmp_path, nominal, 
 def test_proxy_rejects_impossible_protocol(nominal):
     with pytest.raises(ValueError, match="cannot be drawn"):
         record_proxy(dataclasses.replace(PROXY, n_rows=100), nominal, LEVELS, path="/nonexistent/x.csv")
+
+
+# -- plausibility and format invariants ----------------------------------------------------------
+def _rewrite(path, fn):
+    """Apply fn(fields, header) to every data row of a recording."""
+    lines = path.read_text().splitlines()
+    head = next(i for i, ln in enumerate(lines) if not ln.startswith("#"))
+    header = lines[head].split(",")
+    for i in range(head + 1, len(lines)):
+        fields = lines[i].split(",")
+        fn(fields, header)
+        lines[i] = ",".join(fields)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _valid(path):
+    _write_small(path)
+    return path
+
+
+def test_a_valid_file_passes_the_plausibility_checks(tmp_path):
+    rec = load_recording(_valid(tmp_path / "rec.csv"), LEVELS)
+    assert np.abs(rec.dl[rec.grid_index == 13]).max() == 0.0
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda f, h: f.__setitem__(h.index("dl2_mm"), "0.02") if f[h.index("input_id")] == "G0013" else None,
+     "zero input's tendon displacements must be 0"),
+    (lambda f, h: f.__setitem__(h.index("dl1_mm"), "0.03") if f[:2] == ["G0005", "1"] else None,
+     "repeats of G0005 have different commanded tendon displacements"),
+    (lambda f, h: [f.__setitem__(h.index(c), str(1e3 * float(f[h.index(c)]))) for c in ("dl1_mm", "dl2_mm", "dl3_mm")],
+     "is the file in micrometres"),
+    (lambda f, h: [f.__setitem__(i, str(1e-3 * float(f[i]))) for i in range(len(h)) if h[i].startswith("CR")],
+     "is the file in metres or micrometres"),
+])
+def test_implausible_values_are_refused(tmp_path, change, message):
+    path = _valid(tmp_path / "rec.csv")
+    _rewrite(path, change)
+    with pytest.raises(RecordingError, match=message):
+        load_recording(path, LEVELS)
+
+
+def test_format_version_and_non_ascii_digits(tmp_path):
+    path = _valid(tmp_path / "rec.csv")
+    text = path.read_text()
+    path.write_text(text.replace("# format: ccr-recording/1", "# format: ccr-recording/2"))
+    with pytest.raises(RecordingError, match="line 1: format 'ccr-recording/2'"):
+        load_recording(path, LEVELS)
+    path.write_text(text)
+    _rewrite(path, lambda f, h: f.__setitem__(h.index("repeat"), "\u00b2") if f[h.index("input_id")] == "G0026" else None)
+    with pytest.raises(RecordingError, match="'repeat': '²' is not a non-negative integer"):
+        load_recording(path, LEVELS)
+
+
+def test_zero_rows_are_found_by_identifier_and_u_is_the_grids(tmp_path):
+    path = _valid(tmp_path / "rec.csv")
+    _rewrite(path, lambda f, h: f.__setitem__(h.index("u1_N"), "1e-12") if f[h.index("input_id")] == "G0013" else None)
+    rec = load_recording(path, LEVELS)
+    zero = rec.grid_index == 13
+    assert zero.sum() == 2 and np.all(rec.u[zero] == 0)
+    np.testing.assert_allclose(rec.reference, rec.markers[zero].mean(0))
+
+
+def test_split_sizes_follow_the_paper():
+    from ccrlib.experiment import PAPER_SPLIT, split_sizes
+
+    assert split_sizes(817) == PAPER_SPLIT
+    assert split_sizes(100) == (70, 15, 15) and sum(split_sizes(333)) == 333

@@ -197,3 +197,16 @@ def test_marker_metrics_by_hand():
     m = marker_metrics(off, true)
     assert abs(m["max_error_mm"] - 3.0) < 1e-12 and abs(m["within_1mm_pct"] - 100 * 15 / 16) < 1e-12
     assert abs(m["rmse_mm"] - np.sqrt(9 / 16)) < 1e-12 and abs(m["per_marker_rmse_mm"][0] - np.sqrt(4.5)) < 1e-12
+
+
+def test_rejected_simulated_samples_are_left_out(model):
+    ds, _ = load_or_generate(experimental_config(LEVELS), progress=False)
+    arrays = dict(ds.arrays, converged=ds.arrays["converged"].copy())
+    arrays["converged"][7] = False
+    bad = type(ds)(ds.config, arrays, ds.meta)
+    data, _ = simulation_transfer_data(model, bad)
+    assert len(data) == len(ds) - 1
+    zero = int(np.flatnonzero((ds.u == 0).all(1))[0])
+    arrays["converged"][zero] = False
+    with pytest.raises(ValueError, match="no accepted zero-input sample"):
+        simulation_transfer_data(model, type(ds)(ds.config, arrays, ds.meta))
