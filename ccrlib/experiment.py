@@ -44,7 +44,7 @@ from . import paths
 __all__ = ["MARKER_NAMES", "RECORDING_COLUMNS", "RecordingError", "Recording", "pair_displacements",
            "experimental_inputs", "input_identifier", "load_recording", "write_recording", "group_split",
            "split_sizes", "PAPER_SPLIT",
-           "HardwareProxy", "proxy_model", "record_proxy", "load_or_record_proxy"]
+           "HardwareProxy", "proxy_model", "proxy_path", "record_proxy", "load_or_record_proxy"]
 
 _F64 = torch.float64
 FORMAT = "ccr-recording/1"
@@ -540,8 +540,6 @@ def record_proxy(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS, path=None, 
     model = proxy_model(proxy, nominal, stations)
     real0 = solve_equilibrium(model, torch.zeros(4, dtype=_F64), warn=False)
     stroke = dl_cmd + torch.as_tensor(rng.normal(0.0, proxy.stroke_repeatability, size=(n_rows, 3)))
-    stroke[index == zero_index] = torch.as_tensor(rng.normal(0.0, proxy.stroke_repeatability,
-                                                             size=(int((index == zero_index).sum()), 3)))
     with torch.no_grad():
         # Stroke per newton of tension at zero input, from a +-1 N central difference per pair.
         unit = torch.cat([torch.eye(3, dtype=_F64), torch.zeros(3, 1, dtype=_F64)], dim=1)
@@ -585,7 +583,7 @@ def record_proxy(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS, path=None, 
             "stroke_balance_max_miss_m": f"{float(miss.abs().max()):.3e}",
             "max_tension_N": f"{float(T.abs().max()):.4f}"}
     if path is None:
-        path = paths.data_dir() / f"proxy{len(levels)}x3-{proxy.digest(nominal, levels)}.csv"
+        path = proxy_path(proxy, nominal, levels)
     return write_recording(path, index, repeat, u_cmd.numpy(), dl_cmd.numpy(), measured, meta)
 
 
@@ -605,13 +603,18 @@ def _marker_spheres(model, q: torch.Tensor, stations: np.ndarray, proxy: Hardwar
     return out
 
 
+def proxy_path(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS) -> Path:
+    """The cache file of the proxy's recording: ``data/proxy<levels>x3-<hash>.csv``."""
+    return paths.data_dir() / f"proxy{len(levels)}x3-{proxy.digest(nominal, levels)}.csv"
+
+
 def load_or_record_proxy(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS, progress: bool = False) -> tuple[Recording, bool]:
     """The proxy's recording, from its cache file if present, read back through :func:`load_recording`.
 
     Returns (recording, reused). The cache file name holds a hash of the proxy, the nominal model,
     the grid and the code, so any change records afresh.
     """
-    path = paths.data_dir() / f"proxy{len(levels)}x3-{proxy.digest(nominal, levels)}.csv"
+    path = proxy_path(proxy, nominal, levels)
     for stale in path.parent.glob(path.name + ".*.partial"):
         stale.unlink(missing_ok=True)
     reused = path.exists()

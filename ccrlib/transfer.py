@@ -246,8 +246,8 @@ class PretrainConfig:
             after the supervised stage, :func:`calibrated_weights`).
         physics_batch, physics_every: the physics terms are evaluated on ``physics_batch``
             samples of one in every ``physics_every`` mini-batches of the second stage (the paper
-            does not say how often; one physics evaluation costs about as much as twenty purely
-            supervised steps, so this is what keeps pretraining to minutes on 2 cores).
+            does not say how often; a step with the physics terms costs several purely supervised
+            ones, so this is what keeps pretraining to minutes on 2 cores).
         seed: initialisation, batch order and physics subsets.
     """
 
@@ -313,9 +313,8 @@ def marker_metrics(dp_pred, dp_true) -> dict:
 
 
 def _rmse_mm(net: TransferNetwork, data: TransferData) -> float:
-    with torch.no_grad():
-        p, _ = net.physical(data.dl)
-    return float(1e3 * torch.sqrt(((p - data.dp) ** 2).reshape(-1, 8, 3).sum(-1).mean()))
+    """The marker RMSE of :func:`marker_metrics` on ``data`` [mm]: the selection criterion."""
+    return marker_metrics(net.predict(data.dl, warn=False)[0], data.dp)["rmse_mm"]
 
 
 @dataclass

@@ -40,7 +40,7 @@ from ccrlib.transfer import (FineTuneConfig, PretrainConfig, fine_tune, marker_m
 
 P = get_profile(profile)
 # One thread: the steps here are small (mini-batches of 64, physics on a few samples), so a second
-# thread only adds synchronisation, which measured 10-60x slower on a busy 2-core machine.
+# thread only adds synchronisation, which made them many times slower on a busy 2-core machine.
 torch.set_num_threads(1)
 model = make_platform()
 print(f"profile {P.name}; grid levels {P.dataset_levels}")
@@ -151,7 +151,7 @@ print(f"largest marker displacement {1e3 * np.abs(rec.dp).max():.2f} mm; largest
 # %%
 variants = {"after fine-tuning": P.finetune_alpha, "fine-tuned without physics terms (control)": 0.0}
 test = exp_parts["test"]
-runs, models = [], {}
+runs, models, predictions = [], {}, {"before fine-tuning": net_sim.predict(test.dl)[0]}
 for name, alpha in variants.items():
     for seed in range(P.finetune_seeds):
         cfg = FineTuneConfig(stages=P.finetune_stages, alpha_phys=alpha, seed=seed)
@@ -162,7 +162,7 @@ for name, alpha in variants.items():
                      "validation RMSE [mm]": res.validation_rmse_mm, "seconds": res.seconds,
                      **{k: v for k, v in m.items() if k != "per_marker_rmse_mm"}})
         if seed == 0:
-            models[name] = res
+            models[name], predictions[name] = res, p_hat
 runs = pd.DataFrame(runs)
 write_table(runs, "05_finetuning_runs", float_format="{:.4g}")
 runs.groupby("model")[["rmse_mm", "mean_error_mm", "max_error_mm", "r2", "within_1mm_pct", "seconds"]].agg(["mean", "std"])
@@ -186,8 +186,6 @@ plt.show()
 # ## Table IV: before and after fine-tuning, on the held-out test configurations
 
 # %%
-predictions = {"before fine-tuning": net_sim.predict(test.dl)[0]}
-predictions.update({name: res.net.predict(test.dl)[0] for name, res in models.items()})
 order = ["before fine-tuning", "fine-tuned without physics terms (control)", "after fine-tuning"]
 metrics = {name: marker_metrics(predictions[name], test.dp) for name in order}
 columns = ["rmse_mm", "mean_error_mm", "max_error_mm", "r2", "within_1mm_pct"]
