@@ -219,9 +219,9 @@ table4_view
 # %%
 paired = runs.pivot(index="seed", columns="model", values="rmse_mm")
 diff = paired["after fine-tuning"] - paired["fine-tuned without physics terms (control)"]
-# Each measured displacement carries the noise of its own measurement and of the mean of the
-# zero-input measurements (eq. 32).
-noise_floor = 1e3 * np.sqrt(3 * (1 + 1 / proxy.n_zero)) * proxy.marker_noise if recording is None else float("nan")
+# Each measured displacement carries the noise of its own measurement; that of the mean of the
+# zero-input measurements (eq. 32) is the same offset in every sample, which a network can absorb.
+noise_floor = 1e3 * np.sqrt(3) * proxy.marker_noise if recording is None else float("nan")
 print(f"test RMSE with minus without physics terms: {1e3 * diff.mean():+.2f} ± {1e3 * diff.std():.2f} µm "
       f"over {len(diff)} seeds (RMSE after fine-tuning {paired['after fine-tuning'].mean():.4f} mm"
       + (f"; the proxy's marker noise alone gives about {noise_floor:.3f} mm)" if recording is None else ")"))
