@@ -9,8 +9,10 @@ Run from the repository root::
 **Prediction.** 100 warm-up runs, then 500 timed single-input evaluations per input, over the 30
 benchmark inputs (``ccrlib.data.benchmark_inputs``); the median over inputs of the per-input
 medians, as notebook 04 reports it. Old: the TorchScript trace of ``folded_network`` (what notebook
-04 timed before); new: ``fast_predictor`` (NumPy). Needs results/models/pinn_full.pt (notebook 04).
-The two are timed in alternation, ``--rounds`` times, in one process.
+04 timed first); ``fast_predictor`` with its NumPy backend (the next version); ``fast_predictor`` with
+the compiled C kernel of ``ccrlib.native`` (what notebook 04 times now, where it builds). One torch
+thread, as notebook 04. Needs results/models/pinn_full.pt (notebook 04). The candidates are timed
+in alternation, ``--rounds`` times, in one process.
 
 **Training.** Per-epoch time of each (kind, N_d) of the sweep, one torch thread per run and two
 runs at a time (joblib, two processes), as ``run_sweep`` runs them; CPU time (``process_time``)
@@ -67,10 +69,10 @@ def per_input_median(fn, inputs, warmup: int = 100, repeats: int = 500) -> float
 
 def bench_predict(rounds: int) -> None:
     from ccrlib import paths
+    from ccrlib.benchmark import torch_threads
     from ccrlib.data import benchmark_inputs
     from ccrlib.networks import fast_predictor, folded_network, load_model
 
-    torch.set_num_threads(2)                             # as notebook 04
     path = paths.models_dir() / "pinn_full.pt"
     if not path.exists():
         path = Path("results/models/pinn_full.pt")
@@ -80,19 +82,29 @@ def bench_predict(rounds: int) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         traced = torch.jit.trace(folded_network(net), (Ut[0],))
-    fast = fast_predictor(net)
+    candidates = {"traced torch": traced, "numpy": fast_predictor(net, "numpy")}
+    compiled = fast_predictor(net)
+    print(f"\nPINN prediction ({path}); compiled backend: {compiled.backend_status}")
+    if compiled.backend == "c":
+        candidates["compiled C"] = compiled
     ref = net.predict(Ut, warn=False).numpy()
-    err = max(float(np.abs(fast(x) - r).max()) for x, r in zip(U, ref))
-    print(f"\nPINN prediction ({path}): max |fast_predictor - predict| = {err:.2e}")
-    old, new = [], []
-    for r in range(rounds):
+    for name, fn in candidates.items():
         with torch.inference_mode():
-            old.append(per_input_median(traced, Ut))
-        new.append(per_input_median(fast, U))
-        print(f"  round {r + 1}: traced folded_network {old[-1] * 1e3:.4f} ms, fast_predictor {new[-1] * 1e3:.4f} ms")
-    o, n = statistics.median(old), statistics.median(new)
-    print(f"  median over rounds: old {o * 1e3:.4f} ms, new {n * 1e3:.4f} ms, old/new = {o / n:.2f}x "
-          f"(target < 0.02 ms: {'met' if n < 2e-5 else 'NOT met'})")
+            err = max(float(np.abs(np.asarray(fn(torch.as_tensor(x) if name == "traced torch" else x))
+                                   - r).max()) for x, r in zip(U, ref))
+        print(f"  {name:>12}: max |prediction - predict()| = {err:.2e}")
+    times = {name: [] for name in candidates}
+    with torch_threads(1), torch.inference_mode():      # as notebook 04 times single inputs
+        for r in range(rounds):
+            for name, fn in candidates.items():
+                times[name].append(per_input_median(fn, Ut if name == "traced torch" else U))
+            print(f"  round {r + 1}: " + ", ".join(f"{n} {t[-1] * 1e3:.4f} ms" for n, t in times.items()))
+    med = {n: statistics.median(t) for n, t in times.items()}
+    best = min(med, key=med.get)
+    print("  median over rounds: " + ", ".join(f"{n} {t * 1e3:.4f} ms" for n, t in med.items()))
+    print("  ratios to the fastest (" + best + "): "
+          + ", ".join(f"{n} {t / med[best]:.2f}x" for n, t in med.items()))
+    print(f"  target < 0.02 ms: {'met' if med[best] < 2e-5 else 'NOT met'} ({best})")
 
 
 # ---------------------------------------------------------------------------------------------

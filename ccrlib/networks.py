@@ -10,6 +10,7 @@ part of the saved model, so ``load_model(path).predict(u)`` needs nothing else.
 from __future__ import annotations
 
 import copy
+import math
 import os
 import tempfile
 import warnings
@@ -150,29 +151,35 @@ def folded_network(model: ShapeNetwork) -> nn.Sequential:
 
 
 class FastPredictor:
-    """Single-input prediction u (n_inputs,) [N] -> q (n_outputs,) in NumPy, for timing and real-time use.
+    """Single-input prediction u (n_inputs,) [N] -> q (n_outputs,), for timing and real-time use.
 
     The same map as ``model.predict`` (float64 throughout; equal to it within about 1e-15, the
-    tests require 1e-12), evaluated with as few NumPy calls as possible, because at this size
-    every call's fixed overhead (about 1 us here) costs more than its arithmetic:
+    tests require 1e-12), with the least work per call:
 
     * eqs. (20) and (21) are folded into the first and last layers (as in :func:`folded_network`);
-    * each bias is an extra weight column that multiplies a constant 1 kept at the end of the
-      layer's input buffer, so a layer is one ``np.dot`` into a preallocated buffer;
     * tanh(a) = 2 expit(2 a) - 1: the factor 2 of the argument goes into the layer's weights and
-      the affine map 2 s - 1 into the next layer's, so the activation is one ``expit`` call
-      (NumPy's float64 tanh took 4.6 us for 128 values on the 2-core study machine, expit 1.8 us).
+      the affine map 2 s - 1 into the next layer's, so the activation is one expit;
+    * ``backend="c"``: the whole pass is one call of the compiled kernel of :mod:`ccrlib.native`
+      (built on first use with the system C compiler; about 13 us here);
+    * ``backend="numpy"``: each layer is one ``ndarray.dot`` into a preallocated buffer (the bias
+      an extra weight column times a constant 1) and one in-place ``expit``; at this size every
+      NumPy call's fixed overhead (about 1 us here) costs more than its arithmetic (about 23 us);
+    * ``backend="auto"`` (the default) takes the compiled kernel where it builds, else NumPy.
+      ``backend_status`` says which, and why.
 
     The weights are a snapshot: later changes to ``model`` do not reach the predictor. Calls with
     one input reuse internal buffers, so one predictor must not be shared between threads.
-    Batches (..., n_inputs) are accepted too (a plain, allocating path). Inputs are not checked
-    for NaN or the training range (``predict`` does that); the shape is.
+    Batches (..., n_inputs) are accepted too (NumPy matrix products, which BLAS does well). Inputs
+    are not checked for the training range (``predict`` does that); the shape is, and a NaN input
+    gives NaN outputs on both backends.
     """
 
-    def __init__(self, model: ShapeNetwork):
+    def __init__(self, model: ShapeNetwork, backend: str = "auto"):
         act = model.config.activation
         if act not in ("tanh", "relu"):
             raise ValueError(f"FastPredictor supports tanh and relu networks, got activation {act!r}")
+        if backend not in ("auto", "c", "numpy"):
+            raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
         folded = [m for m in folded_network(model) if isinstance(m, nn.Linear)]
         weights = [m.weight.detach().numpy().astype(np.float64) for m in folded]
         biases = [m.bias.detach().numpy().astype(np.float64) for m in folded]
@@ -200,13 +207,35 @@ class FastPredictor:
         self._last = (self._w[-1].dot, self._x[-1])
         self._act = expit if act == "tanh" else _relu_inplace
         self._shape = (self.n_inputs,)
+        self._kernel = None
+        if backend == "numpy":
+            self.backend, self.backend_status = "numpy", "NumPy path (asked for)"
+        else:
+            from . import native
+
+            lib = native.network_kernel()
+            if lib is None and backend == "c":
+                raise RuntimeError(f"the compiled backend is not available: {native.kernel_status()}")
+            if lib is not None:
+                self._kernel = native.CompiledNetwork(lib, weights, biases,
+                                                      "expit" if act == "tanh" else "relu")
+                self._c_input, self._c_output, self._c_run = (self._kernel.input, self._kernel.output,
+                                                              self._kernel.run)
+            self.backend = "c" if lib is not None else "numpy"
+            self.backend_status = native.kernel_status()
 
     def __call__(self, u) -> np.ndarray:
         """u (n_inputs,) or (..., n_inputs) [N] (array, list or tensor) -> a new array q (n_outputs,)
         or (..., n_outputs)."""
         if type(u) is not np.ndarray or u.shape != self._shape:
             return self._other(u)
-        self._input[...] = u                            # also casts other numeric dtypes to float64
+        if self._kernel is not None:
+            self._c_input[...] = u                      # also casts other numeric dtypes to float64
+            self._c_run()
+            return self._c_output.copy()
+        self._input[...] = u
+        if not all(map(math.isfinite, self._input.tolist())):     # the cheapest check here
+            return np.full(self.n_outputs, np.nan)
         act = self._act
         for dot, x, out in self._steps:
             dot(x, out)
@@ -238,11 +267,12 @@ def _relu_inplace(x: np.ndarray, out: np.ndarray) -> np.ndarray:
     return np.maximum(x, 0.0, out=out)
 
 
-def fast_predictor(model: ShapeNetwork) -> FastPredictor:
+def fast_predictor(model: ShapeNetwork, backend: str = "auto") -> FastPredictor:
     """A :class:`FastPredictor` of ``model``: a callable u (4,) [N] -> q (16,) NumPy array, the same
-    numbers as ``model.predict(u)`` (float64) at about a quarter of a traced torch module's time
-    (benchmarks/network_speed.py)."""
-    return FastPredictor(model)
+    numbers as ``model.predict(u)`` (float64) in a fraction of a traced torch module's time
+    (benchmarks/network_speed.py). ``backend``: "auto", "c" (the compiled kernel, or an error
+    saying why not) or "numpy"."""
+    return FastPredictor(model, backend)
 
 
 def save_model(model: ShapeNetwork, path) -> Path:

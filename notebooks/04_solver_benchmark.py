@@ -112,9 +112,11 @@ acc
 # On the 30 benchmark inputs, one input at a time:
 #
 # * **PINN** as the paper times it: 100 warm-up runs, then 500 timed forward evaluations per input
-#   on the CPU; the forward pass is the trained network evaluated in NumPy, float64, with its
-#   normalisation folded into the first and last layers (`ccrlib.networks.fast_predictor`: the same
-#   function, equal to `predict()` within 1e-12). `predict()`, which also checks its input, is timed too;
+#   on the CPU. The forward pass is the trained network in float64 with its normalisation folded
+#   into the first and last layers (`ccrlib.networks.fast_predictor`: the same function, equal to
+#   `predict()` within 1e-12), evaluated by a small C kernel that `ccrlib.native` compiles on first
+#   use; where no C compiler exists it falls back to NumPy, and the cell below says which ran.
+#   The NumPy evaluation is timed too, and so is `predict()`, which also checks its input;
 # * **the paper's solver**: LM with three-point finite differences (notebook 02);
 # * **our solver**, cold (from the model's cached zero-input equilibrium) and warm (from the
 #   equilibrium of a neighbouring grid input);
@@ -130,7 +132,9 @@ U_b = torch.as_tensor(bench["u"][:k_b])
 Q_ref = q_all[torch.as_tensor(bench["index"][:k_b])] if len(ds) == 14641 else solve_equilibrium(model, U_b).q
 warm_up, timed = P.pinn_timing
 fast = folded_network(net)                 # torch, for the batched throughput below
-predictor = fast_predictor(net)            # NumPy, one input at a time
+predictor = fast_predictor(net)            # one input at a time: compiled C where it builds
+numpy_predictor = fast_predictor(net, "numpy")
+print(f"forward pass: {predictor.backend_status}")
 
 
 def per_input_median(fn, inputs, warmup, repeats):
@@ -149,8 +153,10 @@ with torch_threads(1):      # one input at a time: a second thread only adds syn
     t_pinn = per_input_median(predictor, U_b.numpy(), warm_up, timed)
     q_pinn = torch.from_numpy(np.stack([predictor(x) for x in U_b.numpy()]))
     assert torch.allclose(q_pinn, net.predict(U_b, warn=False), rtol=0, atol=1e-12)
+    t_numpy = per_input_median(numpy_predictor, U_b.numpy(), warm_up, timed)
     t_predict = per_input_median(lambda x: net.predict(x, warn=False), U_b, warm_up, timed)
-    print(f"PINN forward: {t_pinn * 1e3:.4f} ms median; predict(): {t_predict * 1e3:.4f} ms")
+    print(f"PINN forward ({predictor.backend}): {t_pinn * 1e3:.4f} ms median; NumPy: {t_numpy * 1e3:.4f} ms; "
+          f"predict(): {t_predict * 1e3:.4f} ms")
     for k in range(k_b):
         nb = solve_equilibrium(model, neighbour_u[k])
         for name, start in (("cold", None), ("warm", nb), ("hybrid", q_pinn[k])):
@@ -172,6 +178,7 @@ def summarize(name, q, median_s):
 
 table3 = pd.DataFrame([
     summarize("PINN (forward pass)", q_pinn, t_pinn),
+    *([summarize("PINN (forward pass, NumPy backend)", q_pinn, t_numpy)] if predictor.backend == "c" else []),
     summarize("PINN (predict(), with input checks)", q_pinn, t_predict),
     summarize("paper's LM solver (ours, faithful)", lm.q, float(lm.seconds.median())),
     summarize("our solver, cold", torch.stack(q_out["cold"]), float(np.median(rows["cold"]))),
@@ -196,5 +203,7 @@ U_grid = u_all
 with torch.inference_mode():
     t_batch = time_call(lambda: fast(U_grid), repeats=5, warmup=1)
 print(f"{len(U_grid)} predictions in {t_batch.median * 1e3:.1f} ms: {len(U_grid) / t_batch.median:,.0f} predictions per second")
-print(f"speed-up of the PINN forward pass over the paper's solver (ours): {table3.median_time_ms[2] / table3.median_time_ms[0]:,.0f}x; "
+t3 = table3.set_index("method").median_time_ms
+lm_over_pinn = t3["paper's LM solver (ours, faithful)"] / t3["PINN (forward pass)"]
+print(f"speed-up of the PINN forward pass over the paper's solver (ours): {lm_over_pinn:,.0f}x; "
       f"paper: {17974.2 / 0.1773:,.0f}x")

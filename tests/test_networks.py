@@ -386,8 +386,20 @@ def test_folded_network_is_the_same_map_and_independent_of_the_model():
 
 
 # =============================================================================================
-# fast_predictor (the NumPy single-input path timed in notebook 04)
+# fast_predictor (the single-input path timed in notebook 04), on both of its backends
 # =============================================================================================
+
+@pytest.fixture(params=["numpy", "c"])
+def backend(request):
+    """Each fast_predictor test runs on both backends. Where a C compiler exists the compiled one
+    must build (backend="c" raises otherwise), so a broken kernel fails here instead of being
+    skipped."""
+    from ccrlib import native
+
+    if request.param == "c" and native._compiler() is None:
+        pytest.skip("no C compiler on this machine: only the NumPy backend exists")
+    return request.param
+
 
 def _trained_looking_net(activation="tanh", seed=3):
     """A network with made-up normalisation and weights large enough to saturate some units."""
@@ -399,11 +411,12 @@ def _trained_looking_net(activation="tanh", seed=3):
     return net.eval()
 
 
-def test_fast_predictor_equals_predict_for_single_inputs():
+def test_fast_predictor_equals_predict_for_single_inputs(backend):
     from ccrlib.networks import fast_predictor
 
     net = _trained_looking_net()
-    fast = fast_predictor(net)
+    fast = fast_predictor(net, backend)
+    assert fast.backend == backend
     u = torch.cat([inputs_in_range(40), U_MIN[None], U_MAX[None], (U_MAX + 2.0)[None]])   # one outside
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -425,14 +438,23 @@ def test_fast_predictor_equals_predict_for_single_inputs():
     np.testing.assert_allclose(fast(u[2].requires_grad_()), ref[2], rtol=0, atol=1e-12)
     np.testing.assert_allclose(fast(np.asarray([1, -2, 1, 3])), net.predict([1.0, -2.0, 1.0, 3.0]).numpy(),
                                rtol=0, atol=1e-12)
+    # far outside the range the units saturate as tanh does, without overflow
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        far = torch.tensor([1e6, -1e6, 3e5, -1e300], dtype=F64)
+        np.testing.assert_allclose(fast(far.numpy()), net.predict(far).numpy(), rtol=0, atol=1e-12)
+    # a non-finite input gives NaN outputs, never finite numbers
+    for bad in (np.nan, np.inf, -np.inf):
+        out = fast(np.array([0.0, bad, 1.0, 2.0]))
+        assert out.shape == (16,) and np.isnan(out).all()
 
 
-def test_fast_predictor_batches_and_relu_and_snapshot():
+def test_fast_predictor_batches_and_relu_and_snapshot(backend):
     from ccrlib.networks import fast_predictor
 
     for activation in ("tanh", "relu"):
         net = _trained_looking_net(activation)
-        fast = fast_predictor(net)
+        fast = fast_predictor(net, backend)
         u = inputs_in_range(12)
         ref = net.predict(u).numpy()
         np.testing.assert_allclose(fast(u.numpy()), ref, rtol=0, atol=1e-12)
@@ -440,7 +462,7 @@ def test_fast_predictor_batches_and_relu_and_snapshot():
         np.testing.assert_allclose(np.stack([fast(x) for x in u.numpy()]), ref, rtol=0, atol=1e-12)
     # a snapshot: editing the network afterwards changes neither the predictor nor vice versa
     net = _trained_looking_net()
-    fast = fast_predictor(net)
+    fast = fast_predictor(net, backend)
     x = inputs_in_range(1)[0].numpy()
     before = fast(x)
     with torch.no_grad():
@@ -449,13 +471,15 @@ def test_fast_predictor_batches_and_relu_and_snapshot():
     assert np.abs(net.predict(torch.as_tensor(x)).numpy() - before).max() > 1e-6
 
 
-def test_fast_predictor_rejects_wrong_shapes_and_unsupported_activations():
+def test_fast_predictor_rejects_wrong_shapes_and_unsupported_activations(backend):
     from ccrlib.networks import fast_predictor
 
-    fast = fast_predictor(make_net())
+    fast = fast_predictor(make_net(), backend)
     for bad in (np.zeros(3), np.zeros(5), np.zeros((2, 5)), np.float64(1.0)):
         with pytest.raises(ValueError, match=r"\bu\b"):
             fast(bad)
     torch.manual_seed(0)
     with pytest.raises(ValueError, match="activation"):
         fast_predictor(ShapeNetwork(NetworkConfig(activation="gelu"), U_MIN, U_MAX, Q_MEAN, Q_STD))
+    with pytest.raises(ValueError, match="backend"):
+        fast_predictor(make_net(), "fortran")

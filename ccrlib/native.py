@@ -1,0 +1,206 @@
+"""The compiled single-input network kernel (``mlp_kernel.c``), built on first use.
+
+One PINN prediction is five small matrix-vector products and four activations. In NumPy each of
+those nine calls has a fixed cost of about a microsecond besides its arithmetic, which put the
+single prediction at about 23 us on the study machine; the C kernel does the whole pass in one
+``ctypes`` call (``benchmarks/network_speed.py`` prints both). It is an optional speed-up of
+:class:`ccrlib.networks.FastPredictor`, never a requirement:
+
+* **Build.** The source is compiled with the C compiler found as ``$CC``, ``cc``, ``gcc`` or
+  ``clang`` (on this project's machines, Debian's gcc), ``-O3 -ffast-math`` and, where accepted,
+  ``-march=native -mprefer-vector-width=256``, then linked as a shared library in a separate step *without* ``-ffast-math``:
+  GCC before 13 links ``crtfastmath.o`` into a ``-ffast-math`` shared library, whose constructor
+  would switch the whole Python process to flushing subnormal numbers to zero.
+* **Cache.** The library is written to ``$CCRLIB_NATIVE_CACHE``, else ``$XDG_CACHE_HOME/ccrlib``,
+  else ``~/.cache/ccrlib``, under a name keyed by the source, the flags, the compiler's version
+  and the CPU's flags (``-march=native`` code is only valid on that CPU). The write is atomic
+  (a temporary file, then ``os.replace``), so parallel test workers may build at once.
+* **Check.** After loading, the kernel is compared with NumPy on a small random network with
+  both activations; a mismatch above 1e-12 disables it.
+* **Fallback.** With ``CCRLIB_NATIVE=0``, without a compiler, or when the build or the check
+  fails, :func:`network_kernel` returns None and :func:`kernel_status` says why; the predictor
+  then evaluates the same function in NumPy.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["CompiledNetwork", "network_kernel", "kernel_status", "SOURCE"]
+
+SOURCE = Path(__file__).with_name("mlp_kernel.c")
+_COMPILE_FLAGS = ("-O3", "-ffast-math", "-fPIC", "-std=c99")
+# Tried in order until one compiles: 256-bit vectors measured about 8 % faster than GCC's 128-bit
+# default for this CPU (AMD EPYC, znver1); the last entry is portable.
+_ARCH_FLAGS = (("-march=native", "-mprefer-vector-width=256"), ("-march=native",), ())
+_ACTIVATIONS = {"expit": 0, "relu": 1}
+
+_state: dict = {}          # "lib" (ctypes.CDLL or None) and "status" (str), once per process
+
+
+class _Network(ctypes.Structure):
+    """``ccr_network`` of mlp_kernel.c (native alignment on both sides)."""
+
+    _fields_ = [("n_layers", ctypes.c_int32), ("activation", ctypes.c_int32),
+                ("sizes", ctypes.c_void_p), ("params", ctypes.c_void_p), ("input", ctypes.c_void_p),
+                ("work", ctypes.c_void_p), ("output", ctypes.c_void_p)]
+
+
+class CompiledNetwork:
+    """A fully connected network y = W_L act(... act(W_1 x + b_1) ...) + b_L for one input.
+
+    weights: (n_out, n_in) float64 matrices, biases: (n_out,) vectors, one of each per layer;
+    activation: "expit" or "relu" (hidden layers; the last layer is linear). Write the input
+    into ``input`` (n_in,), call :meth:`run`, read ``output`` (n_out,). The buffers are reused,
+    so one instance must not be shared between threads. A non-finite input gives NaN outputs.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, weights, biases, activation: str):
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}")
+        if len(weights) != len(biases) or not weights:
+            raise ValueError("need one bias per weight matrix, and at least one layer")
+        sizes = [int(weights[0].shape[1])]
+        blocks = []
+        for w, b in zip(weights, biases):
+            w, b = np.asarray(w, dtype=np.float64), np.asarray(b, dtype=np.float64)
+            if w.ndim != 2 or w.shape[1] != sizes[-1] or b.shape != (w.shape[0],):
+                raise ValueError(f"layer shapes do not chain: weight {w.shape}, bias {b.shape}, "
+                                 f"input width {sizes[-1]}")
+            if not (np.isfinite(w).all() and np.isfinite(b).all()):
+                raise ValueError("the network's weights or biases are not finite")
+            sizes.append(int(w.shape[0]))
+            blocks += [b, w.T.ravel()]                    # bias, then W^T (n_in, n_out) row-major
+        self.sizes = np.array(sizes, dtype=np.int32)
+        self.params = np.ascontiguousarray(np.concatenate(blocks))
+        self.input = np.zeros(sizes[0])
+        self.output = np.zeros(sizes[-1])
+        self.work = np.zeros(2 * max(sizes[1:-1], default=1))
+        self._struct = _Network(len(weights), _ACTIVATIONS[activation], self.sizes.ctypes.data,
+                                self.params.ctypes.data, self.input.ctypes.data,
+                                self.work.ctypes.data, self.output.ctypes.data)
+        # A partial is called at C level: the least per-call overhead for a zero-argument run().
+        self.run = functools.partial(lib.ccr_network_forward, ctypes.addressof(self._struct))
+
+
+def network_kernel():
+    """The loaded kernel library (ctypes.CDLL), building it on first use, or None (see
+    :func:`kernel_status`)."""
+    if "status" not in _state:
+        _state["lib"], _state["status"] = _load()
+    return _state["lib"]
+
+
+def kernel_status() -> str:
+    """Why :func:`network_kernel` is or is not available, in one line."""
+    network_kernel()
+    return _state["status"]
+
+
+def _load():
+    if os.environ.get("CCRLIB_NATIVE", "1").strip() == "0":
+        return None, "disabled by CCRLIB_NATIVE=0: NumPy path"
+    cc = _compiler()
+    if cc is None:
+        return None, "no C compiler ($CC, cc, gcc or clang) found: NumPy path"
+    try:
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+        path, flags = _build(cc, version)
+        lib = ctypes.CDLL(str(path))
+        lib.ccr_network_forward.argtypes = [ctypes.c_void_p]
+        lib.ccr_network_forward.restype = None
+    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+        return None, f"the C kernel could not be built or loaded ({exc}): NumPy path"
+    error = _self_check(lib)
+    if error > 1e-12:
+        return None, f"the C kernel disagrees with NumPy by {error:.1e} on its self-check: NumPy path"
+    return lib, f"compiled C kernel ({Path(cc).name} {' '.join(flags)}; {path})"
+
+
+def _compiler():
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _cache_dir() -> Path:
+    if os.environ.get("CCRLIB_NATIVE_CACHE"):
+        return Path(os.environ["CCRLIB_NATIVE_CACHE"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "ccrlib"
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return line
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _build(cc: str, version: str):
+    """Compile and link the kernel unless the cache has it; returns (path, flags used)."""
+    source = SOURCE.read_bytes()
+    last = None
+    for arch in _ARCH_FLAGS:
+        flags = _COMPILE_FLAGS + arch
+        key = hashlib.sha256(b"\0".join([source, " ".join(flags).encode(), version.encode(),
+                                         _cpu_flags().encode(), platform.machine().encode()]))
+        cache = _cache_dir()
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            cache = Path(tempfile.gettempdir()) / "ccrlib-native"
+            cache.mkdir(parents=True, exist_ok=True)
+        target = cache / f"mlp_kernel-{key.hexdigest()[:16]}.so"
+        if target.exists():
+            return target, flags
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            obj, lib = Path(tmp) / "mlp_kernel.o", Path(tmp) / "mlp_kernel.so"
+            compiled = subprocess.run([cc, *flags, "-c", str(SOURCE), "-o", str(obj)],
+                                      capture_output=True, text=True, timeout=120)
+            if compiled.returncode != 0:
+                last = compiled.stderr.strip().splitlines()[-1:] or ["compiler failed"]
+                continue
+            linked = subprocess.run([cc, "-shared", str(obj), "-o", str(lib), "-lm"],
+                                    capture_output=True, text=True, timeout=120)
+            if linked.returncode != 0:
+                last = linked.stderr.strip().splitlines()[-1:] or ["linker failed"]
+                continue
+            os.replace(lib, target)
+        return target, flags
+    raise RuntimeError(f"{cc}: {last[0]}")
+
+
+def _self_check(lib) -> float:
+    """Largest |kernel - NumPy| over a few inputs of small random networks of both activations."""
+    rng = np.random.default_rng(0)
+    sizes = [3, 40, 9, 5]        # widths that exercise the 32-, 8- and 1-wide code paths
+    worst = 0.0
+    for activation in _ACTIVATIONS:
+        ws = [rng.normal(size=(o, i)) for i, o in zip(sizes[:-1], sizes[1:])]
+        bs = [rng.normal(size=o) for o in sizes[1:]]
+        net = CompiledNetwork(lib, ws, bs, activation)
+        for x in rng.normal(scale=3.0, size=(4, sizes[0])):
+            h = x
+            for w, b in zip(ws[:-1], bs[:-1]):
+                a = w @ h + b
+                h = 1.0 / (1.0 + np.exp(-a)) if activation == "expit" else np.maximum(a, 0.0)
+            ref = ws[-1] @ h + bs[-1]
+            net.input[...] = x
+            net.run()
+            worst = max(worst, float(np.abs(net.output - ref).max() / max(1.0, np.abs(ref).max())))
+    return worst
