@@ -2,15 +2,17 @@
 
 One PINN prediction is five small matrix-vector products and four activations. In NumPy each of
 those nine calls has a fixed cost of about a microsecond besides its arithmetic, which put the
-single prediction at about 23 us on the study machine; the C kernel does the whole pass in one
+single prediction at about 24 us on the study machine; the C kernel does the whole pass in one
 ``ctypes`` call (``benchmarks/network_speed.py`` prints both). It is an optional speed-up of
 :class:`ccrlib.networks.FastPredictor`, never a requirement:
 
 * **Build.** The source is compiled with the C compiler found as ``$CC``, ``cc``, ``gcc`` or
-  ``clang`` (on this project's machines, Debian's gcc), ``-O3 -ffast-math`` and, where accepted,
-  ``-march=native -mprefer-vector-width=256``, then linked as a shared library in a separate step *without* ``-ffast-math``:
-  GCC before 13 links ``crtfastmath.o`` into a ``-ffast-math`` shared library, whose constructor
-  would switch the whole Python process to flushing subnormal numbers to zero.
+  ``clang`` (on this project's machines, Debian's gcc 12), ``-O3 -ffast-math`` and, where
+  accepted, ``-march=native -mprefer-vector-width=256``; then it is linked as a shared library
+  in a separate step *without* ``-ffast-math``. GCC before 13 links ``crtfastmath.o`` into a
+  ``-ffast-math`` shared library, and its constructor switches the whole Python process to
+  flushing subnormal numbers to zero (seen here: after loading such a one-step build, NumPy
+  gave 2^-1060 * 0.5 = 0; ``tests/test_native.py`` checks that ours does not).
 * **Cache.** The library is written to ``$CCRLIB_NATIVE_CACHE``, else ``$XDG_CACHE_HOME/ccrlib``,
   else ``~/.cache/ccrlib``, under a name keyed by the source, the flags, the compiler's version
   and the CPU's flags (``-march=native`` code is only valid on that CPU). The write is atomic
@@ -40,8 +42,9 @@ __all__ = ["CompiledNetwork", "network_kernel", "kernel_status", "SOURCE"]
 
 SOURCE = Path(__file__).with_name("mlp_kernel.c")
 _COMPILE_FLAGS = ("-O3", "-ffast-math", "-fPIC", "-std=c99")
-# Tried in order until one compiles: 256-bit vectors measured about 8 % faster than GCC's 128-bit
-# default for this CPU (AMD EPYC, znver1); the last entry is portable.
+# Tried in order until one compiles. 256-bit vectors: 14.1 against 15.3 us per prediction with
+# GCC's 128-bit default for this CPU (AMD EPYC, znver1), benchmarks/network_speed.py; the last
+# entry is portable.
 _ARCH_FLAGS = (("-march=native", "-mprefer-vector-width=256"), ("-march=native",), ())
 _ACTIVATIONS = {"expit": 0, "relu": 1}
 

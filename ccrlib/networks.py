@@ -160,10 +160,10 @@ class FastPredictor:
     * tanh(a) = 2 expit(2 a) - 1: the factor 2 of the argument goes into the layer's weights and
       the affine map 2 s - 1 into the next layer's, so the activation is one expit;
     * ``backend="c"``: the whole pass is one call of the compiled kernel of :mod:`ccrlib.native`
-      (built on first use with the system C compiler; about 13 us here);
+      (built on first use with the system C compiler; about 14 us here);
     * ``backend="numpy"``: each layer is one ``ndarray.dot`` into a preallocated buffer (the bias
       an extra weight column times a constant 1) and one in-place ``expit``; at this size every
-      NumPy call's fixed overhead (about 1 us here) costs more than its arithmetic (about 23 us);
+      NumPy call's fixed overhead (about 1 us here) costs more than its arithmetic (about 24 us);
     * ``backend="auto"`` (the default) takes the compiled kernel where it builds, else NumPy.
       ``backend_status`` says which, and why.
 
