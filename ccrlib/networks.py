@@ -170,8 +170,8 @@ class FastPredictor:
     The weights are a snapshot: later changes to ``model`` do not reach the predictor. Calls with
     one input reuse internal buffers, so one predictor must not be shared between threads.
     Batches (..., n_inputs) are accepted too (NumPy matrix products, which BLAS does well). Inputs
-    are not checked for the training range (``predict`` does that); the shape is, and a NaN input
-    gives NaN outputs on both backends.
+    are not checked for the training range (``predict`` does that); the shape is, and an input
+    with a NaN or an infinite entry gives NaN outputs on both backends.
     """
 
     def __init__(self, model: ShapeNetwork, backend: str = "auto"):
