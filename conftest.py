@@ -7,6 +7,9 @@ inherit this process's environment, which is how the settings below reach notebo
 - ``CCR_RESULTS`` = a fresh temporary folder (unless already set): figures, tables,
   models written by tests or notebooks never land in the committed ``results/``. The
   folder is removed when pytest exits; set ``CCR_RESULTS`` yourself to keep the outputs.
+- ``CCRLIB_NATIVE_CACHE`` = a fresh temporary folder (unless already set): the compiled
+  network kernel (``ccrlib.native``) is built there once per run and removed with it, so
+  tests never add builds to the user's ``~/.cache/ccrlib``.
 - ``PYTHONPATH`` starts with the repository root: kernels can ``import ccrlib``
   (pytest's own ``pythonpath`` ini option does not reach kernels).
 
@@ -32,6 +35,10 @@ if not os.environ.get("CCR_RESULTS"):
     os.environ["CCR_RESULTS"] = tempfile.mkdtemp(prefix="ccr-results-")
     atexit.register(shutil.rmtree, os.environ["CCR_RESULTS"], ignore_errors=True)
 
+if not os.environ.get("CCRLIB_NATIVE_CACHE"):
+    os.environ["CCRLIB_NATIVE_CACHE"] = tempfile.mkdtemp(prefix="ccr-native-")
+    atexit.register(shutil.rmtree, os.environ["CCRLIB_NATIVE_CACHE"], ignore_errors=True)
+
 _pythonpath = os.environ.get("PYTHONPATH", "")
 if str(ROOT) not in _pythonpath.split(os.pathsep):
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), _pythonpath) if p)
@@ -41,4 +48,5 @@ if str(ROOT) not in sys.path:
 
 def pytest_report_header(config) -> list[str]:
     """Show where this run writes, so nobody wonders whether results/ was touched."""
-    return [f"ccr: CCR_PROFILE={os.environ['CCR_PROFILE']} CCR_RESULTS={os.environ['CCR_RESULTS']}"]
+    return [f"ccr: CCR_PROFILE={os.environ['CCR_PROFILE']} CCR_RESULTS={os.environ['CCR_RESULTS']} "
+            f"CCRLIB_NATIVE_CACHE={os.environ['CCRLIB_NATIVE_CACHE']}"]

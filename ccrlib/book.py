@@ -364,9 +364,10 @@ def _table3_section(results: Path) -> str:
         headers = ["method (ours only)"] + [ql for _, ql in TABLE3_QUANTITIES]
         rows = [[r["method"]] + [_g(r[q]) for q, _ in TABLE3_QUANTITIES] for _, r in extra.iterrows()]
         out.append(
-            "Our table has further rows without a counterpart in the paper: our own solver (started "
-            "cold or from a neighbouring solution) and the hybrid that starts it from the PINN's "
-            "prediction (notebook 04).\n"
+            "Our table has further rows without a counterpart in the paper: the same PINN timed "
+            "through its NumPy evaluation and through `predict()` (the row above uses the compiled "
+            "kernel where it builds), our own solver (started cold or from a neighbouring solution), "
+            "and the hybrid that starts it from the PINN's prediction (notebook 04).\n"
         )
         out.append(_table_block("table-3-extra", "Table III, our further rows", _md_table(headers, rows)))
     return "\n".join(out)

@@ -61,8 +61,8 @@ static void affine(int n_in, int n_out, const double *restrict p, const double *
 
 static void expit_inplace(int n, double *restrict y)
 {
-    /* The clamp keeps exp finite (the kernel is compiled with finite-math assumptions); it moves
-     * expit by less than 1e-300 where it applies. */
+    /* The clamp keeps exp's argument finite, which the finite-math compilation may assume; it
+     * moves expit by less than 1e-300 where it applies. NaN never reaches here (has_nan). */
     for (int i = 0; i < n; i++) {
         double a = fmin(fmax(y[i], -700.0), 700.0);
         y[i] = 1.0 / (1.0 + exp(-a));
@@ -74,8 +74,10 @@ static void relu_inplace(int n, double *restrict y)
     for (int i = 0; i < n; i++) y[i] = y[i] > 0.0 ? y[i] : 0.0;
 }
 
-/* A non-finite input gives an all-NaN output, as the NumPy path would. The test is on the bits
- * because finite-math compilation may remove isfinite(). */
+/* The tests of the values' bits, because finite-math compilation may remove isnan() and
+ * isfinite(). A non-finite input, or a NaN pre-activation (inf - inf at absurdly large inputs),
+ * gives an all-NaN output, as NumPy would; the clamp and the relu would otherwise turn that NaN
+ * into a finite number. */
 static int all_finite(int n, const double *x)
 {
     for (int i = 0; i < n; i++) {
@@ -86,13 +88,30 @@ static int all_finite(int n, const double *x)
     return 1;
 }
 
+static int has_nan(int n, const double *x)
+{
+    int found = 0;
+    for (int i = 0; i < n; i++) {
+        uint64_t bits;
+        memcpy(&bits, x + i, sizeof bits);
+        found |= (bits & 0x7fffffffffffffffULL) > 0x7ff0000000000000ULL;
+    }
+    return found;
+}
+
+static void fill_nan(int n, double *y)
+{
+    const uint64_t nan_bits = 0x7ff8000000000000ULL;
+    for (int i = 0; i < n; i++) memcpy(y + i, &nan_bits, sizeof nan_bits);
+}
+
 void ccr_network_forward(const ccr_network *net)
 {
     const int32_t *sizes = net->sizes;
     const int last = net->n_layers - 1;
+    const int n_outputs = sizes[net->n_layers];
     if (!all_finite(sizes[0], net->input)) {
-        const uint64_t nan_bits = 0x7ff8000000000000ULL;
-        for (int i = 0; i < sizes[net->n_layers]; i++) memcpy(net->output + i, &nan_bits, sizeof nan_bits);
+        fill_nan(n_outputs, net->output);
         return;
     }
     int width = 0;
@@ -104,6 +123,10 @@ void ccr_network_forward(const ccr_network *net)
         const int n_in = sizes[k], n_out = sizes[k + 1];
         double *y = k == last ? net->output : a;
         affine(n_in, n_out, p, x, y);
+        if (has_nan(n_out, y)) {
+            fill_nan(n_outputs, net->output);
+            return;
+        }
         if (k < last) {
             if (net->activation == 0) expit_inplace(n_out, y);
             else relu_inplace(n_out, y);

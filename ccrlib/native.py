@@ -14,14 +14,18 @@ single prediction at about 24 us on the study machine; the C kernel does the who
   flushing subnormal numbers to zero (seen here: after loading such a one-step build, NumPy
   gave 2^-1060 * 0.5 = 0; ``tests/test_native.py`` checks that ours does not).
 * **Cache.** The library is written to ``$CCRLIB_NATIVE_CACHE``, else ``$XDG_CACHE_HOME/ccrlib``,
-  else ``~/.cache/ccrlib``, under a name keyed by the source, the flags, the compiler's version
-  and the CPU's flags (``-march=native`` code is only valid on that CPU). The write is atomic
-  (a temporary file, then ``os.replace``), so parallel test workers may build at once.
-* **Check.** After loading, the kernel is compared with NumPy on a small random network with
-  both activations; a mismatch above 1e-12 disables it.
-* **Fallback.** With ``CCRLIB_NATIVE=0``, without a compiler, or when the build or the check
-  fails, :func:`network_kernel` returns None and :func:`kernel_status` says why; the predictor
-  then evaluates the same function in NumPy.
+  else ``~/.cache/ccrlib`` (where none of these can be created: a private temporary folder,
+  for this process only), under a name keyed by the source, the compile and link commands, the
+  compiler's version and the CPU's flags line (``-march=native`` code is only valid on that
+  CPU; a home folder shared by machines whose CPUs report the same flags but differ otherwise
+  is not told apart). The write is atomic (a temporary file, then ``os.replace``), so parallel
+  test workers may build at once. Old builds are not evicted: :func:`clear_cache` removes them.
+* **Check.** After loading, the kernel is compared with NumPy on small random networks of both
+  activations; a NaN or a mismatch above 1e-12 rejects it. A cached library that fails to load
+  or to pass is deleted, and the next, more portable flags are tried.
+* **Fallback.** With ``CCRLIB_NATIVE=0``, without a compiler, or when every build fails,
+  :func:`network_kernel` returns None and :func:`kernel_status` says why; the predictor then
+  evaluates the same function in NumPy.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import functools
 import hashlib
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -38,10 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CompiledNetwork", "network_kernel", "kernel_status", "SOURCE"]
+__all__ = ["CompiledNetwork", "network_kernel", "kernel_status", "clear_cache", "SOURCE"]
 
 SOURCE = Path(__file__).with_name("mlp_kernel.c")
 _COMPILE_FLAGS = ("-O3", "-ffast-math", "-fPIC", "-std=c99")
+_LINK_FLAGS = ("-shared",)
+_LIBS = ("-lm",)
+_CACHE_VERSION = b"2"      # bump when the build procedure changes in a way the key does not see
 # Tried in order until one compiles. 256-bit vectors: 14.1 against 15.3 us per prediction with
 # GCC's 128-bit default for this CPU (AMD EPYC, znver1), benchmarks/network_speed.py; the last
 # entry is portable.
@@ -64,19 +72,23 @@ class CompiledNetwork:
 
     weights: (n_out, n_in) float64 matrices, biases: (n_out,) vectors, one of each per layer;
     activation: "expit" or "relu" (hidden layers; the last layer is linear). Write the input
-    into ``input`` (n_in,), call :meth:`run`, read ``output`` (n_out,). The buffers are reused,
-    so one instance must not be shared between threads. A non-finite input gives NaN outputs.
+    into ``input[...]`` (n_in,), call :meth:`run`, read ``output`` (n_out,). The buffers are
+    reused, so one instance must not be shared between threads. A non-finite input, or a NaN
+    pre-activation, gives NaN outputs.
     """
 
     def __init__(self, lib: ctypes.CDLL, weights, biases, activation: str):
         if activation not in _ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}")
+        weights = [np.asarray(w, dtype=np.float64) for w in weights]
+        biases = [np.asarray(b, dtype=np.float64) for b in biases]
         if len(weights) != len(biases) or not weights:
             raise ValueError("need one bias per weight matrix, and at least one layer")
+        if weights[0].ndim != 2:
+            raise ValueError(f"weights must be matrices (n_out, n_in), got shape {weights[0].shape}")
         sizes = [int(weights[0].shape[1])]
         blocks = []
         for w, b in zip(weights, biases):
-            w, b = np.asarray(w, dtype=np.float64), np.asarray(b, dtype=np.float64)
             if w.ndim != 2 or w.shape[1] != sizes[-1] or b.shape != (w.shape[0],):
                 raise ValueError(f"layer shapes do not chain: weight {w.shape}, bias {b.shape}, "
                                  f"input width {sizes[-1]}")
@@ -84,16 +96,28 @@ class CompiledNetwork:
                 raise ValueError("the network's weights or biases are not finite")
             sizes.append(int(w.shape[0]))
             blocks += [b, w.T.ravel()]                    # bias, then W^T (n_in, n_out) row-major
-        self.sizes = np.array(sizes, dtype=np.int32)
-        self.params = np.ascontiguousarray(np.concatenate(blocks))
-        self.input = np.zeros(sizes[0])
-        self.output = np.zeros(sizes[-1])
-        self.work = np.zeros(2 * max(sizes[1:-1], default=1))
-        self._struct = _Network(len(weights), _ACTIVATIONS[activation], self.sizes.ctypes.data,
-                                self.params.ctypes.data, self.input.ctypes.data,
-                                self.work.ctypes.data, self.output.ctypes.data)
-        # A partial is called at C level: the least per-call overhead for a zero-argument run().
-        self.run = functools.partial(lib.ccr_network_forward, ctypes.addressof(self._struct))
+        arrays = {"sizes": np.array(sizes, dtype=np.int32),
+                  "params": np.ascontiguousarray(np.concatenate(blocks)),
+                  "input": np.zeros(sizes[0]), "output": np.zeros(sizes[-1]),
+                  "work": np.zeros(2 * max(sizes[1:-1], default=1))}
+        struct = _Network(len(weights), _ACTIVATIONS[activation],
+                          *(arrays[k].ctypes.data for k in ("sizes", "params", "input", "work", "output")))
+        # A partial of the struct's address is called at C level: the least per-call overhead
+        # (byref measured 0.25 us slower). The struct holds raw addresses, so run() keeps the
+        # struct and its arrays alive itself: a kept run() never touches freed memory.
+        self._arrays = arrays
+        self.run = functools.partial(lib.ccr_network_forward, ctypes.addressof(struct))
+        self.run.keep_alive = (struct, arrays)
+
+    @property
+    def input(self) -> np.ndarray:
+        """The input buffer (n_in,): write into it (``input[...] = x``); it cannot be rebound."""
+        return self._arrays["input"]
+
+    @property
+    def output(self) -> np.ndarray:
+        """The output buffer (n_out,), overwritten by each :meth:`run`."""
+        return self._arrays["output"]
 
 
 def network_kernel():
@@ -110,31 +134,64 @@ def kernel_status() -> str:
     return _state["status"]
 
 
+def clear_cache() -> list[Path]:
+    """Delete the cached builds (the next use builds again); returns the files removed."""
+    _state.clear()
+    removed = []
+    for path in _cache_dir().glob("mlp_kernel-*.so"):
+        path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
+
+
 def _load():
     if os.environ.get("CCRLIB_NATIVE", "1").strip() == "0":
         return None, "disabled by CCRLIB_NATIVE=0: NumPy path"
-    cc = _compiler()
+    cc, problem = _compiler()
     if cc is None:
-        return None, "no C compiler ($CC, cc, gcc or clang) found: NumPy path"
+        return None, f"{problem}: NumPy path"
     try:
-        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
-        path, flags = _build(cc, version)
-        lib = ctypes.CDLL(str(path))
-        lib.ccr_network_forward.argtypes = [ctypes.c_void_p]
-        lib.ccr_network_forward.restype = None
-    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
-        return None, f"the C kernel could not be built or loaded ({exc}): NumPy path"
-    error = _self_check(lib)
-    if error > 1e-12:
-        return None, f"the C kernel disagrees with NumPy by {error:.1e} on its self-check: NumPy path"
-    return lib, f"compiled C kernel ({Path(cc).name} {' '.join(flags)}; {path})"
+        version = subprocess.run([*cc, "--version"], capture_output=True, text=True, errors="replace",
+                                 timeout=30).stdout
+    except (OSError, subprocess.SubprocessError) as exc:
+        return None, f"the C compiler {shlex.join(cc)} does not run ({exc}): NumPy path"
+    failures = []
+    for arch in _ARCH_FLAGS:
+        flags = _COMPILE_FLAGS + arch
+        try:
+            path = _build(cc, version, flags)
+        except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+            failures.append(f"[{' '.join(arch) or 'portable'}] {exc}")
+            continue
+        try:
+            lib = ctypes.CDLL(str(path))
+            lib.ccr_network_forward.argtypes = [ctypes.c_void_p]
+            lib.ccr_network_forward.restype = None
+            error = _self_check(lib)
+        except (OSError, AttributeError) as exc:
+            error, reason = np.inf, f"does not load ({exc})"
+        else:
+            reason = f"disagrees with NumPy by {error:.1e} on its self-check"
+        if error <= 1e-12:                          # False for NaN too
+            return lib, f"compiled C kernel ({Path(cc[0]).name} {' '.join(flags)}; {path})"
+        failures.append(f"[{' '.join(arch) or 'portable'}] the built kernel {reason}")
+        path.unlink(missing_ok=True)                # never reuse a rejected build
+    return None, f"the C kernel could not be built or used ({'; '.join(failures)}): NumPy path"
 
 
 def _compiler():
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
-            return shutil.which(name)
-    return None
+    """(the compiler command as a list, None) or (None, why there is none). ``$CC``, if set, is
+    used alone (it may carry words, e.g. ``ccache gcc``)."""
+    if os.environ.get("CC", "").strip():
+        cc = shlex.split(os.environ["CC"])
+        found = shutil.which(cc[0])
+        if found is None:
+            return None, f"$CC={os.environ['CC']!r} is not found"
+        return [found, *cc[1:]], None
+    for name in ("cc", "gcc", "clang"):
+        if shutil.which(name):
+            return [shutil.which(name)], None
+    return None, "no C compiler ($CC, cc, gcc or clang) found"
 
 
 def _cache_dir() -> Path:
@@ -146,7 +203,7 @@ def _cache_dir() -> Path:
 
 def _cpu_flags() -> str:
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
+        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
             if line.startswith(("flags", "Features")):
                 return line
     except OSError:
@@ -154,42 +211,36 @@ def _cpu_flags() -> str:
     return platform.processor() or platform.machine()
 
 
-def _build(cc: str, version: str):
-    """Compile and link the kernel unless the cache has it; returns (path, flags used)."""
+def _build(cc: list[str], version: str, flags: tuple[str, ...]) -> Path:
+    """The path of the kernel built with ``flags``, compiling and linking it unless cached."""
     source = SOURCE.read_bytes()
-    last = None
-    for arch in _ARCH_FLAGS:
-        flags = _COMPILE_FLAGS + arch
-        key = hashlib.sha256(b"\0".join([source, " ".join(flags).encode(), version.encode(),
-                                         _cpu_flags().encode(), platform.machine().encode()]))
-        cache = _cache_dir()
-        try:
-            cache.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            cache = Path(tempfile.gettempdir()) / "ccrlib-native"
-            cache.mkdir(parents=True, exist_ok=True)
-        target = cache / f"mlp_kernel-{key.hexdigest()[:16]}.so"
-        if target.exists():
-            return target, flags
-        with tempfile.TemporaryDirectory(dir=cache) as tmp:
-            obj, lib = Path(tmp) / "mlp_kernel.o", Path(tmp) / "mlp_kernel.so"
-            compiled = subprocess.run([cc, *flags, "-c", str(SOURCE), "-o", str(obj)],
-                                      capture_output=True, text=True, timeout=120)
-            if compiled.returncode != 0:
-                last = compiled.stderr.strip().splitlines()[-1:] or ["compiler failed"]
-                continue
-            linked = subprocess.run([cc, "-shared", str(obj), "-o", str(lib), "-lm"],
-                                    capture_output=True, text=True, timeout=120)
-            if linked.returncode != 0:
-                last = linked.stderr.strip().splitlines()[-1:] or ["linker failed"]
-                continue
-            os.replace(lib, target)
-        return target, flags
-    raise RuntimeError(f"{cc}: {last[0]}")
+    key = hashlib.sha256(b"\0".join([_CACHE_VERSION, source, shlex.join(cc).encode(),
+                                     " ".join(flags).encode(), " ".join(_LINK_FLAGS + _LIBS).encode(),
+                                     version.encode(), _cpu_flags().encode(), platform.machine().encode()]))
+    cache = _cache_dir()
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        # Not a shared, predictable folder in /tmp: a private one, for this process only.
+        cache = Path(_state.setdefault("private_cache", tempfile.mkdtemp(prefix="ccrlib-native-")))
+    target = cache / f"mlp_kernel-{key.hexdigest()[:16]}.so"
+    if target.exists():
+        return target
+    with tempfile.TemporaryDirectory(dir=cache) as tmp:
+        obj, lib = Path(tmp) / "mlp_kernel.o", Path(tmp) / "mlp_kernel.so"
+        for step in ([*cc, *flags, "-c", str(SOURCE), "-o", str(obj)],
+                     [*cc, *_LINK_FLAGS, str(obj), "-o", str(lib), *_LIBS]):     # no -ffast-math here
+            done = subprocess.run(step, capture_output=True, text=True, errors="replace", timeout=120)
+            if done.returncode != 0:
+                message = (done.stderr.strip() or done.stdout.strip() or "no message").splitlines()[-1]
+                raise RuntimeError(f"{Path(cc[0]).name} exited with {done.returncode}: {message}")
+        os.replace(lib, target)
+    return target
 
 
 def _self_check(lib) -> float:
-    """Largest |kernel - NumPy| over a few inputs of small random networks of both activations."""
+    """Largest relative |kernel - NumPy| over a few inputs of small random networks of both
+    activations; inf if the kernel gives a non-finite number where NumPy does not."""
     rng = np.random.default_rng(0)
     sizes = [3, 40, 9, 5]        # widths that exercise the 32-, 8- and 1-wide code paths
     worst = 0.0
@@ -205,5 +256,7 @@ def _self_check(lib) -> float:
             ref = ws[-1] @ h + bs[-1]
             net.input[...] = x
             net.run()
+            if not np.isfinite(net.output).all():
+                return np.inf
             worst = max(worst, float(np.abs(net.output - ref).max() / max(1.0, np.abs(ref).max())))
     return worst

@@ -171,7 +171,8 @@ class FastPredictor:
     one input reuse internal buffers, so one predictor must not be shared between threads.
     Batches (..., n_inputs) are accepted too (NumPy matrix products, which BLAS does well). Inputs
     are not checked for the training range (``predict`` does that); the shape is, and an input
-    with a NaN or an infinite entry gives NaN outputs on both backends.
+    (or a batch row) with a NaN or an infinite entry gives NaN outputs on both backends. Copies
+    and pickles are rebuilt from the folded weights, with the backend asked for.
     """
 
     def __init__(self, model: ShapeNetwork, backend: str = "auto"):
@@ -190,8 +191,13 @@ class FastPredictor:
                     weights[k] = 2.0 * weights[k]
                 if k < len(weights) - 1:        # its output goes through expit(2 a)
                     weights[k], biases[k] = 2.0 * weights[k], 2.0 * biases[k]
+        self._setup(weights, biases, act, backend)
+
+    def _setup(self, weights: list[np.ndarray], biases: list[np.ndarray], act: str, backend: str):
+        """Buffers and backend for the folded layers (weights (out, in), biases (out,))."""
+        self._folded = (weights, biases, act, backend)          # what a copy or a pickle rebuilds from
         self.activation = act
-        self.n_inputs, self.n_outputs = model.config.n_inputs, model.config.n_outputs
+        self.n_inputs, self.n_outputs = weights[0].shape[1], weights[-1].shape[0]
         # (out, in + 1): the bias as the last column
         self._w = [np.ascontiguousarray(np.hstack([w, b[:, None]])) for w, b in zip(weights, biases)]
         self._wt = [np.ascontiguousarray(w[:, :-1].T) for w in self._w]      # (in, out), for batches
@@ -223,6 +229,11 @@ class FastPredictor:
                                                               self._kernel.run)
             self.backend = "c" if lib is not None else "numpy"
             self.backend_status = native.kernel_status()
+
+    def __reduce__(self):
+        # The buffers alias one another and the compiled backend holds raw addresses: copies and
+        # pickles are rebuilt from the folded layers (and build the backend again where they land).
+        return _rebuild_fast_predictor, self._folded
 
     def __call__(self, u) -> np.ndarray:
         """u (n_inputs,) or (..., n_inputs) [N] (array, list or tensor) -> a new array q (n_outputs,)
@@ -256,11 +267,22 @@ class FastPredictor:
         if u.ndim == 0 or u.shape[-1] != self.n_inputs:
             raise ValueError(f"u must have shape (..., {self.n_inputs}), got {tuple(u.shape)}")
         x = u.reshape(-1, self.n_inputs)
+        bad = ~np.isfinite(x).all(axis=1)           # rows with a NaN or inf entry give NaN rows
+        if bad.any():
+            x = np.where(bad[:, None], 0.0, x)
         for k in range(len(self._w) - 1):
             a = x @ self._wt[k] + self._b[k]
             x = self._act(a, a)
         out = x @ self._wt[-1] + self._b[-1]
+        out[bad] = np.nan
         return out.reshape(*u.shape[:-1], self.n_outputs)
+
+
+def _rebuild_fast_predictor(weights, biases, act, backend) -> FastPredictor:
+    """A FastPredictor from its folded layers (for copy and pickle)."""
+    out = FastPredictor.__new__(FastPredictor)
+    out._setup(weights, biases, act, backend)
+    return out
 
 
 def _relu_inplace(x: np.ndarray, out: np.ndarray) -> np.ndarray:

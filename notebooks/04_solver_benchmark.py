@@ -154,6 +154,8 @@ with torch_threads(1):      # one input at a time: a second thread only adds syn
     q_pinn = torch.from_numpy(np.stack([predictor(x) for x in U_b.numpy()]))
     assert torch.allclose(q_pinn, net.predict(U_b, warn=False), rtol=0, atol=1e-12)
     t_numpy = per_input_median(numpy_predictor, U_b.numpy(), warm_up, timed)
+    q_numpy = torch.from_numpy(np.stack([numpy_predictor(x) for x in U_b.numpy()]))
+    assert torch.allclose(q_numpy, net.predict(U_b, warn=False), rtol=0, atol=1e-12)
     t_predict = per_input_median(lambda x: net.predict(x, warn=False), U_b, warm_up, timed)
     print(f"PINN forward ({predictor.backend}): {t_pinn * 1e3:.4f} ms median; NumPy: {t_numpy * 1e3:.4f} ms; "
           f"predict(): {t_predict * 1e3:.4f} ms")
@@ -178,7 +180,7 @@ def summarize(name, q, median_s):
 
 table3 = pd.DataFrame([
     summarize("PINN (forward pass)", q_pinn, t_pinn),
-    *([summarize("PINN (forward pass, NumPy backend)", q_pinn, t_numpy)] if predictor.backend == "c" else []),
+    *([summarize("PINN (forward pass, NumPy backend)", q_numpy, t_numpy)] if predictor.backend == "c" else []),
     summarize("PINN (predict(), with input checks)", q_pinn, t_predict),
     summarize("paper's LM solver (ours, faithful)", lm.q, float(lm.seconds.median())),
     summarize("our solver, cold", torch.stack(q_out["cold"]), float(np.median(rows["cold"]))),

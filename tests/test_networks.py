@@ -7,7 +7,10 @@ here by hand on made-up training ranges, and the network's own layers applied on
 
 from __future__ import annotations
 
+import copy
 import math
+import os
+import pickle
 import warnings
 from pathlib import Path
 
@@ -396,9 +399,16 @@ def backend(request):
     skipped."""
     from ccrlib import native
 
-    if request.param == "c" and native._compiler() is None:
-        pytest.skip("no C compiler on this machine: only the NumPy backend exists")
+    if request.param == "c" and not native_expected():
+        pytest.skip("no C compiler on this machine, or CCRLIB_NATIVE=0: only the NumPy backend exists")
     return request.param
+
+
+def native_expected() -> bool:
+    """Whether the compiled kernel must be available: a compiler exists and it is not disabled."""
+    from ccrlib import native
+
+    return native._compiler()[0] is not None and os.environ.get("CCRLIB_NATIVE", "1").strip() != "0"
 
 
 def _trained_looking_net(activation="tanh", seed=3):
@@ -460,6 +470,19 @@ def test_fast_predictor_batches_and_relu_and_snapshot(backend):
         np.testing.assert_allclose(fast(u.numpy()), ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(fast(u.numpy().reshape(3, 4, 4)), ref.reshape(3, 4, 16), rtol=0, atol=1e-12)
         np.testing.assert_allclose(np.stack([fast(x) for x in u.numpy()]), ref, rtol=0, atol=1e-12)
+        # rows with a NaN or inf entry are NaN rows, the others unchanged
+        rows = u.numpy().copy()
+        rows[2, 1], rows[5, 0], rows[7, 3] = np.nan, np.inf, -np.inf
+        out = fast(rows)
+        assert np.isnan(out[[2, 5, 7]]).all()
+        keep = [k for k in range(len(rows)) if k not in (2, 5, 7)]
+        np.testing.assert_allclose(out[keep], ref[keep], rtol=0, atol=1e-12)
+        # copies and pickles are rebuilt, and predict the same on the same backend
+        for other in (copy.deepcopy(fast), pickle.loads(pickle.dumps(fast))):
+            assert other.backend == fast.backend
+            np.testing.assert_array_equal(np.stack([other(x) for x in u.numpy()]),
+                                          np.stack([fast(x) for x in u.numpy()]))
+            np.testing.assert_array_equal(other(u.numpy()), fast(u.numpy()))
     # a snapshot: editing the network afterwards changes neither the predictor nor vice versa
     net = _trained_looking_net()
     fast = fast_predictor(net, backend)
