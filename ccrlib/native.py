@@ -56,7 +56,7 @@ _CACHE_VERSION = b"2"      # bump when the build procedure changes in a way the 
 _ARCH_FLAGS = (("-march=native", "-mprefer-vector-width=256"), ("-march=native",), ())
 _ACTIVATIONS = {"expit": 0, "relu": 1}
 
-_state: dict = {}          # "lib" (ctypes.CDLL or None) and "status" (str), once per process
+_state: dict = {}   # once per process: "lib" (ctypes.CDLL or None), "status" (str), "private_cache"
 
 
 class _Network(ctypes.Structure):
