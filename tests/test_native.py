@@ -93,7 +93,9 @@ def test_non_finite_inputs_give_nan_and_large_ones_saturate(activation):
 def test_a_nan_pre_activation_gives_nan_not_a_relu_zero():
     # Layer 1 overflows both units to inf; layer 2 forms inf - inf = NaN, which a relu written as
     # y > 0 ? y : 0 may turn into 0 (NaN > 0 is false; what it does depends on how the compiler
-    # lowers it), and a third layer into a finite output. NumPy's maximum keeps the NaN.
+    # lowers it), and a third layer into a finite output. NumPy's maximum keeps the NaN. With
+    # this project's gcc 12 build the relu keeps the NaN even without the kernel's NaN test, so
+    # here this pins the behaviour rather than that test; other compilers may differ.
     lib = native.network_kernel()
     ws = [np.array([[1e300], [1e300]]), np.array([[1.0, -1.0]]), np.array([[2.0]])]
     bs = [np.zeros(2), np.zeros(1), np.array([0.5])]
