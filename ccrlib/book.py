@@ -232,10 +232,24 @@ def _f(v: float, nd: int = 1, sign: bool = False) -> str:
     return f"{v:+.{nd}f}" if sign else f"{v:.{nd}f}"
 
 
+def _shown(path: Path) -> str:
+    """``path`` as a page may print it: relative to the repository if inside it, else its name.
+
+    The book is committed and published: no absolute path of this machine goes into it.
+    """
+    path = Path(path).resolve()
+    try:
+        return path.relative_to(paths.ROOT).as_posix() or "."
+    except ValueError:
+        return path.name
+
+
 def _missing(what: str, path: Path, who: str) -> str:
+    """A warning that ``path`` (``<results>/<folder>/<file>``) is missing."""
+    shown = f"{_shown(path.parents[1])}/{path.parent.name}/{path.name}"
     return (
         f"```{{admonition}} {what}: not in these results\n:class: warning\n\n"
-        f"`{path}` does not exist; {who}. The comparison appears here once it does.\n```\n"
+        f"`{shown}` does not exist; {who}. The comparison appears here once it does.\n```\n"
     )
 
 
@@ -489,7 +503,7 @@ def _figures_section(results: Path, stage_figures: Path | None) -> str:
 def _provenance(results: Path) -> str:
     man = _manifest(results)
     if not man:
-        return f"Rendered from `{results}` (no manifest.json there).\n"
+        return f"Rendered from `{_shown(results)}` (no manifest.json there).\n"
     entries = {e.get("name"): e for e in man.get("notebooks", [])}
     rows = []
     for name in NOTEBOOKS:
@@ -515,7 +529,7 @@ def _provenance(results: Path) -> str:
             "short training): the numbers test that the pipeline runs, not the paper's claims.\n```\n"
         )
     return (
-        f"Rendered from `{results}`; per notebook, as recorded in its `manifest.json`:\n\n"
+        f"Rendered from `{_shown(results)}`; per notebook, as recorded in its `manifest.json`:\n\n"
         + _md_table(["notebook", "status", "profile", "wall time", "code version"], rows, "lllrl")
         + "\n"
         + note

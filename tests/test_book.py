@@ -84,6 +84,23 @@ def test_results_page_says_what_is_missing(tmp_path: Path) -> None:
     assert "## Table II" in page and "45.26" in page
 
 
+def test_pages_print_no_absolute_path_of_the_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The results and index pages name the results folder relative to the repo, else by its name."""
+    res = _fake_results(tmp_path / "res", table4=False)
+    page = book.results_page(res) + book._index_page(res, [])
+    assert str(tmp_path) not in page
+    assert "Rendered from `res` (no manifest.json there)" in page
+    assert "`res/tables/table4.csv` does not exist" in page
+    (res / "manifest.json").write_text('{"notebooks": []}')
+    assert "Rendered from `res`; per notebook" in book.results_page(res)
+    # Inside the repository: the path relative to it.
+    monkeypatch.setattr(book.paths, "ROOT", tmp_path)
+    page = book.results_page(res)
+    assert "Rendered from `res`; per notebook" in page and str(tmp_path) not in page
+    monkeypatch.setattr(book.paths, "ROOT", tmp_path.parent)
+    assert f"Rendered from `{tmp_path.name}/res`;" in book.results_page(res)
+
+
 def test_toc_lists_only_present_notebooks(tmp_path: Path) -> None:
     text = book.write_toc(["01_gvs_model", "03_ann_vs_pinn"], tmp_path / "_toc.yml").read_text()
     assert "root: index" in text and "file: results" in text
