@@ -112,10 +112,15 @@ PAPER_FIGURES: list[dict] = [
 ]
 
 # Table III: the paper's two methods and the row of our table3.csv that plays each part.
+# The paper times a plain forward pass of its network, so its like-for-like row is our plain
+# PyTorch one; older results folders name it "PINN (forward pass)".
 TABLE3_PAIRS: list[tuple[str, tuple[str, ...]]] = [
-    ("Direct PINN", ("PINN (forward pass)", "forward pass")),
+    ("Direct PINN", ("PINN (plain PyTorch forward)", "plain PyTorch", "forward pass")),
     ("Nonlinear solver", ("paper's LM solver (ours, faithful)", "LM solver")),
 ]
+# The PINN rows whose speed-up over the LM solve the results page reports, in this order.
+TABLE3_SPEEDUP_ROWS: tuple[str, ...] = ("PINN (plain PyTorch forward)", "PINN, paper's recipe (plain PyTorch forward)",
+                                        "PINN (NumPy forward)", "PINN (compiled C forward)")
 TABLE3_QUANTITIES: list[tuple[str, str]] = [
     ("rel_l2_pct", "relative l2 error of q [%]"),
     ("mean_E_phys", "mean equilibrium residual norm"),
@@ -353,7 +358,9 @@ def _table3_section(results: Path) -> str:
         "Accuracy, physical consistency and time per input of a direct PINN prediction and of a "
         "nonlinear equilibrium solve, on the benchmark inputs. The paper's nonlinear solver is "
         "Levenberg–Marquardt with a finite-difference Jacobian; ours is a faithful re-implementation "
-        "of it, timed on this machine. The residual norms and the relative error span many orders of "
+        "of it, timed on this machine. The paper times its network's plain forward pass; our "
+        "counterpart is the same call in plain PyTorch, one input at a time, with no compiled kernel. "
+        "The residual norms and the relative error span many orders of "
         "magnitude, so Δ is given as a ratio (ours / paper's).\n",
     ]
     if ours is None:
@@ -372,19 +379,54 @@ def _table3_section(results: Path) -> str:
     headers = ["paper's method", "our counterpart", "quantity", "ours", "paper's", "ours / paper's"]
     out.append(_table_block("table-3", "Table III, ours beside the paper's", _md_table(headers, rows, "lllrrr")))
     out.append(_table3_reading(picked, paper) + "\n")
+    like = _table3_like_for_like(ours, paper)
+    if like:
+        out.append(like)
     used = {r["method"] for r in picked.values() if r is not None}
     extra = ours[~ours["method"].isin(used)]
     if len(extra):
-        headers = ["method (ours only)"] + [ql for _, ql in TABLE3_QUANTITIES]
-        rows = [[r["method"]] + [_g(r[q]) for q, _ in TABLE3_QUANTITIES] for _, r in extra.iterrows()]
+        has_set = "inputs" in extra.columns
+        headers = ["method (ours only)"] + (["inputs"] if has_set else []) + [ql for _, ql in TABLE3_QUANTITIES]
+        rows = [[r["method"]] + ([str(r["inputs"])] if has_set else []) + [_g(r[q]) for q, _ in TABLE3_QUANTITIES]
+                for _, r in extra.iterrows()]
         out.append(
-            "Our table has further rows without a counterpart in the paper: the same PINN timed "
-            "through its NumPy evaluation and through `predict()` (the row above uses the compiled "
-            "kernel where it builds), our own solver (started cold or from a neighbouring solution), "
-            "and the hybrid that starts it from the PINN's prediction (notebook 04).\n"
+            "Our table has further rows without a counterpart in the paper: the same PINN evaluated "
+            "through NumPy, through the compiled kernel and through `predict()`, the PINN trained with the "
+            "paper's recipe, our own solver (started cold or from a neighbouring solution), the hybrid "
+            "that starts it from the PINN's prediction, and the two networks' accuracy on larger input "
+            "sets than the benchmark's (notebook 04).\n"
         )
         out.append(_table_block("table-3-extra", "Table III, our further rows", _md_table(headers, rows)))
     return "\n".join(out)
+
+
+def _table3_like_for_like(ours: pd.DataFrame, paper: pd.DataFrame) -> str:
+    """The like-for-like pairs of Table III: accuracy on the same kind of input set, and the
+    speed-up of each PINN evaluation over the LM solve against the paper's."""
+    lm = _pick(ours, ("paper's LM solver (ours, faithful)", "LM solver"))
+    rows_present = [r for r in (_pick(ours, (name,)) for name in TABLE3_SPEEDUP_ROWS) if r is not None]
+    if lm is None or not rows_present:
+        return ""
+    p_pinn, p_lm = paper.loc["Direct PINN"], paper.loc["Nonlinear solver"]
+    paper_speedup = p_lm["median_time_ms"] / p_pinn["median_time_ms"]
+    rows = []
+    for r in rows_present:
+        where = str(r["inputs"]) if "inputs" in r.index else "benchmark inputs"
+        rows.append([r["method"], where, _g(r["rel_l2_pct"], 4), _g(r["median_time_ms"], 3),
+                     f"{lm['median_time_ms'] / r['median_time_ms']:,.0f} ×"])
+    rows.append(["paper: Direct PINN", "its 30 benchmark configurations", _g(p_pinn["rel_l2_pct"], 4),
+                 _g(p_pinn["median_time_ms"], 3), f"{paper_speedup:,.0f} ×"])
+    headers = ["PINN evaluation", "inputs", "rel. l2 error of q [%]", "median time [ms]", "speed-up over the LM solve"]
+    text = [
+        "**Like for like.** The paper's error is over its 30 benchmark configurations, so ours beside it is "
+        "over our benchmark inputs (30 in the full study, drawn from the test split), not over the whole "
+        "test split; the "
+        "network trained with the paper's recipe (500 epochs, Adam at a constant 1e-3, its loss-weight "
+        "rule, the last epoch) shows how much of the difference is our training recipe. Each speed-up is "
+        "over our LM solve on this machine; the paper's is over its own.\n",
+        _table_block("table-3-like", "Table III, like-for-like pairs", _md_table(headers, rows, "llrrr")),
+    ]
+    return "\n".join(text)
 
 
 def _table3_reading(picked: dict, paper: pd.DataFrame) -> str:
@@ -454,6 +496,38 @@ def _table4_section(results: Path) -> str:
         "depends on how far the proxy's 'reality' was set from the simulation model, so the agreement "
         "tests the method, not the paper's hardware.\n"
     )
+    weights = _sec5_weights_section(results)
+    if weights:
+        out.append(weights)
+    return "\n".join(out)
+
+
+def _sec5_weights_section(results: Path) -> str:
+    """Sec. V's fine-tuning weights: how hard each term pulls at the start, and which weighting wins."""
+    ratios = _read_csv(results / "tables" / "05_finetuning_gradient_ratios.csv")
+    comparison = _read_csv(results / "tables" / "05_finetuning_weights_comparison.csv")
+    if ratios is None or comparison is None:
+        return ""
+    out = [
+        "### Sec. V: can the physics terms act in fine-tuning?\n",
+        "The effective ratio of a loss term is α w_i g_i / (w_p g_p): its weighted gradient norm against the "
+        "marker term's, at the start of fine-tuning on the (synthetic) training recordings. With the paper's "
+        "weights carried into this model the equilibrium and closure terms cannot act (their residuals are "
+        "small numbers in SI units); the paper's gradient-norm rule applied to this model gives weights of "
+        "another size (notebook 05).\n",
+    ]
+    ratio_cols = [c for c in ratios.columns if c.endswith("effective ratio")]
+    headers = ["term"] + ratio_cols
+    rows = [[r["term"]] + [_g(r[c], 3) for c in ratio_cols] for _, r in ratios.iterrows()]
+    out.append(_table_block("sec5-ratios", "Effective gradient ratios at the start of fine-tuning",
+                            _md_table(headers, rows)))
+    headers = list(comparison.columns)
+    rows = [[str(v) if isinstance(v, str) else _g(v, 4) for v in r] for _, r in comparison.iterrows()]
+    out.append(_table_block("sec5-weights", "Fine-tuning with either weighting against the control, over seeds "
+                            "(synthetic proxy)", _md_table(headers, rows)))
+    best = comparison.loc[comparison.iloc[:, 1].idxmin()]
+    out.append(f"**Reading.** Over the seeds, the lowest mean test RMSE is that of *{best.iloc[0]}* "
+               f"({best.iloc[1]:.4f} mm); the differences are to be read against the seed spread beside them.\n")
     return "\n".join(out)
 
 

@@ -45,6 +45,8 @@ class Profile:
         ``TrainingConfig.collocation_batch``); ``None`` = all of them every step.
     :ivar sweep_jobs: local joblib workers (one torch thread each).
     :ivar full_epochs, full_batch, full_physics_batch: the full-data PINN of notebook 04.
+    :ivar paper_recipe_epochs: Adam epochs of notebook 04's second full-data PINN, trained with the
+        paper's recipe as far as it is stated (the paper's 500 at a constant 1e-3).
     :ivar offgrid_inputs: random inputs between the grid points on which notebook 04 checks it.
     :ivar pinn_timing: (warm-up runs, timed runs) per input of the PINN timing (the paper's 100, 500).
     :ivar transfer_split: (train, validation, test) of the simulated pretraining set (notebook 05;
@@ -76,6 +78,7 @@ class Profile:
     full_epochs: int
     full_batch: int
     full_physics_batch: int
+    paper_recipe_epochs: int
     offgrid_inputs: int
     pinn_timing: tuple[int, int]
     transfer_split: tuple[int, int, int]
@@ -106,6 +109,7 @@ _PROFILES: dict[str, Profile] = {
         full_epochs=300,
         full_batch=256,
         full_physics_batch=32,
+        paper_recipe_epochs=500,
         offgrid_inputs=500,
         pinn_timing=(100, 500),
         transfer_split=(931, 199, 201),
@@ -134,6 +138,7 @@ _PROFILES: dict[str, Profile] = {
         full_epochs=5,
         full_batch=128,
         full_physics_batch=16,
+        paper_recipe_epochs=5,
         offgrid_inputs=20,
         pinn_timing=(5, 20),
         transfer_split=(87, 19, 19),

@@ -33,9 +33,9 @@ from torch import nn
 from .experiment import pair_displacements
 
 __all__ = ["TransferNetwork", "TransferData", "simulation_transfer_data", "recording_transfer_data",
-           "PretrainConfig", "FineTuneConfig", "paper_weights", "loss_terms", "calibrated_weights",
-           "pretrain", "fine_tune", "marker_metrics", "save_transfer_model", "load_transfer_model",
-           "TERMS", "PHYSICS_TERMS"]
+           "PretrainConfig", "FineTuneConfig", "paper_weights", "loss_terms", "term_gradient_norms",
+           "calibrated_weights", "effective_gradient_ratios", "fine_tuning_weights", "pretrain", "fine_tune",
+           "marker_metrics", "save_transfer_model", "load_transfer_model", "TERMS", "PHYSICS_TERMS"]
 
 _F64 = torch.float64
 TERMS = ("p", "q", "fk", "l", "eq", "con")
@@ -220,18 +220,65 @@ def _markers_and_residual(model, q: torch.Tensor, u: torch.Tensor) -> tuple[torc
     return markers, torch.cat([E_phys, st.e], dim=-1)
 
 
-def calibrated_weights(model, net: TransferNetwork, ref: Reference, data: TransferData, n_physics: int = 64,
-                       seed: int = 0) -> tuple[dict[str, float], dict[str, float]]:
-    """Our calibration: w_i = g_p / g_i with g_i = ||grad_theta L_i||, each term's gradient on its
-    own, on the training set (physics terms on ``n_physics`` of its samples). Returns (w, g)."""
+def term_gradient_norms(model, net: TransferNetwork, ref: Reference, data: TransferData,
+                        q_ref: torch.Tensor | None = None, n_physics: int = 64, seed: int = 0) -> dict[str, float]:
+    """g_i = ||grad_theta L_i|| of every unweighted loss term, each on its own, over all trainable
+    parameters: L_p (and L_q against ``data.q``, or against ``q_ref`` (N, 16) standardised if given)
+    on all of ``data``, the physics terms on ``n_physics`` of its samples (seeded)."""
     params = [p for p in net.parameters() if p.requires_grad]
     rows = torch.randperm(len(data), generator=torch.Generator().manual_seed(seed))[:n_physics]
-    terms = loss_terms(model, net, ref, data.dl, data.dp, data.u, data.q, physics_rows=rows)
+    terms = loss_terms(model, net, ref, data.dl, data.dp, data.u, None if q_ref is not None else data.q,
+                       q_ref=q_ref, physics_rows=rows)
     g = {}
     for name in TERMS:
         grads = torch.autograd.grad(terms[name], params, retain_graph=True, allow_unused=True)
         g[name] = float(torch.sqrt(sum((x ** 2).sum() for x in grads if x is not None)))
+    return g
+
+
+def calibrated_weights(model, net: TransferNetwork, ref: Reference, data: TransferData, n_physics: int = 64,
+                       seed: int = 0) -> tuple[dict[str, float], dict[str, float]]:
+    """Our calibration: w_i = g_p / g_i (:func:`term_gradient_norms` on the training set). Returns (w, g)."""
+    g = term_gradient_norms(model, net, ref, data, n_physics=n_physics, seed=seed)
     return {k: g["p"] / g[k] for k in TERMS}, g
+
+
+def effective_gradient_ratios(model, net: TransferNetwork, ref: Reference, data: TransferData,
+                              weights: dict[str, float], alpha_phys: float, q_ref: torch.Tensor | None = None,
+                              n_physics: int = 64, seed: int = 0) -> dict[str, dict[str, float]]:
+    """How strongly each loss term pulls on the network's parameters, relative to the marker term.
+
+    For every term i: g_i = ||grad_theta L_i|| of the unweighted term (physics terms on ``n_physics``
+    samples of ``data``), and the effective ratio s_i w_i g_i / (w_p g_p), with s_i = ``alpha_phys``
+    for the four physics terms and 1 for L_p and L_q. A ratio of 1e-8 means the term cannot act
+    on the training; about 1 means it pulls as hard as the markers.
+
+    Args:
+        weights: {"p", "q", "fk", "l", "eq", "con"} -> weight.
+        q_ref: (N, 16) standardised q labels of L_q (fine-tuning: the frozen pretrained network's,
+            so that g_q = 0 at its start); None = ``data.q`` (pretraining).
+    Returns:
+        {term: {"weight", "scale", "grad_norm", "effective_ratio"}}.
+    """
+    g = term_gradient_norms(model, net, ref, data, q_ref=q_ref, n_physics=n_physics, seed=seed)
+    out = {}
+    for name in TERMS:
+        scale = alpha_phys if name in PHYSICS_TERMS else 1.0
+        ratio = scale * weights[name] * g[name] / (weights["p"] * g["p"]) if g["p"] > 0 else math.nan
+        out[name] = {"weight": float(weights[name]), "scale": scale, "grad_norm": g[name], "effective_ratio": ratio}
+    return out
+
+
+def fine_tuning_weights(pretrained: TransferNetwork, which: str) -> dict[str, float]:
+    """The loss weights of a fine-tuning run (see :class:`FineTuneConfig`'s ``weights``)."""
+    if which == "pretraining":
+        return dict(pretrained.meta["weights"])
+    if which == "paper":
+        return paper_weights()
+    if "calibrated_weights" not in pretrained.meta:
+        raise ValueError("weights='calibrated' needs a network pretrained by pretrain() (its meta has no "
+                         "'calibrated_weights')")
+    return dict(pretrained.meta["calibrated_weights"])
 
 
 @dataclass(frozen=True)
@@ -276,6 +323,10 @@ class FineTuneConfig:
         alpha_phys: scale of the physics terms (the paper's 0.05); 0 = no physics terms (the control).
         physics_every, physics_samples: the physics terms on ``physics_samples`` samples of one in
             every ``physics_every`` mini-batches (the paper's 2 and 3).
+        weights: which loss weights: "pretraining" (those the pretraining used, as the paper
+            retains them), "paper" (the paper's calibrated values) or "calibrated" (ours: the
+            paper's gradient-norm rule applied to this model at the end of the supervised
+            pretraining stage, :func:`calibrated_weights`).
         seed: batch order and physics subsets.
     """
 
@@ -286,7 +337,12 @@ class FineTuneConfig:
     alpha_phys: float = 0.05
     physics_every: int = 3
     physics_samples: int = 2
+    weights: str = "pretraining"
     seed: int = 0
+
+    def __post_init__(self):
+        if self.weights not in ("pretraining", "paper", "calibrated"):
+            raise ValueError(f"weights must be 'pretraining', 'paper' or 'calibrated', got {self.weights!r}")
 
 
 def marker_metrics(dp_pred, dp_true) -> dict:
@@ -394,8 +450,8 @@ def fine_tune(model, ref: Reference, pretrained: TransferNetwork, train: Transfe
 
     A frozen copy of the pretrained network gives q_ref; every mini-batch minimises
     w_p L_p,exp + w_q L_q,ref, and one in every ``physics_every`` adds alpha_phys (w_fk L_fk + w_l L_l
-    + w_eq L_phys + w_con L_con) on ``physics_samples`` of its samples, with the pretraining's
-    weights. AdamW with weight decay and gradient-norm clipping; the stages run in turn and the
+    + w_eq L_phys + w_con L_con) on ``physics_samples`` of its samples, with the weights that
+    ``config.weights`` names (by default the pretraining's). AdamW with weight decay and gradient-norm clipping; the stages run in turn and the
     network of lowest validation marker RMSE (checked every epoch) is returned.
     """
     from tqdm.auto import tqdm
@@ -406,8 +462,8 @@ def fine_tune(model, ref: Reference, pretrained: TransferNetwork, train: Transfe
     frozen = copy.deepcopy(pretrained).eval().requires_grad_(False)
     with torch.no_grad():
         q_ref_all = frozen(frozen.standardize_dl(train.dl))[1]
-    weights = dict(pretrained.meta["weights"])
-    net.meta = dict(pretrained.meta, fine_tuning=asdict(config), data=train.label)
+    weights = fine_tuning_weights(pretrained, config.weights)
+    net.meta = dict(pretrained.meta, fine_tuning=asdict(config), data=train.label, weights=weights)
     opt = torch.optim.AdamW(net.parameters(), lr=config.stages[0][1], weight_decay=config.weight_decay)
     history = {"epoch_lr": [], "loss": [], "validation_rmse_mm": []}
     best = (math.inf, None, -1)             # selection among the fine-tuning epochs (Sec. V-D)

@@ -16,6 +16,8 @@ profile = None  # "full" or "smoke"; None -> $CCR_PROFILE, else "full"
 
 # %%
 
+import math
+
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
@@ -64,16 +66,39 @@ print(f"trained in {result.seconds:.0f} s; weights lambda_phys = {result.weights
       f"lambda_con = {result.weights[1]:.4g}; selected epoch {net.meta['selected_epoch']}")
 print("saved to", model_path.relative_to(paths.results_dir()))
 
+# %% [markdown]
+# ## The same network trained with the paper's recipe
+#
+# Our recipe above (mini-batches, a decaying learning rate, selection on the validation split) is
+# not the paper's. To show how much of the accuracy gap to the paper is recipe, a second PINN is
+# trained as far as the paper states its recipe (Sec. IV-A): Adam at a constant learning rate of
+# 1e-3 for 500 epochs, loss weights by the gradient-norm rule at initialisation (eqs. 29-30, not
+# rounded), the network of the last epoch (the paper names no model selection). What the paper does not
+# state is ours and the same as above: the architecture and initialisation, the mini-batch size,
+# and the physics terms evaluated on a part of each mini-batch.
+
+# %%
+cfg_paper = TrainingConfig(kind="pinn", epochs=P.paper_recipe_epochs, batch_size=P.full_batch,
+                           physics_batch=P.full_physics_batch, lr=1e-3, lr_final=None, seed=0)
+paper_result = train_network(model, u_all[tr], q_all[tr], cfg_paper, progress=True)
+net_paper = paper_result.net
+net_paper.meta.update({"platform": repr(model.params), "dataset": ds.config.path().name,
+                       "recipe": "the paper's (Sec. IV-A): 500 epochs, Adam at a constant 1e-3, last epoch"})
+save_model(net_paper, paths.models_dir() / "pinn_paper_recipe.pt")
+print(f"paper's recipe: trained in {paper_result.seconds:.0f} s; lambda_phys = {paper_result.weights[0]:.4g}, "
+      f"lambda_con = {paper_result.weights[1]:.4g}")
+
 # %%
 fig, ax = plt.subplots(1, 2, figsize=(11, 3.4))
 ax[0].semilogy(result.history["data"], label="L_data")
 ax[0].semilogy(np.array(result.history["phys"]) * result.weights[0], label="λ_phys L_phys")
 ax[0].semilogy(np.array(result.history["con"]) * result.weights[1], label="λ_con L_con")
+ax[0].semilogy(paper_result.history["data"], "k:", label="L_data, paper's recipe")
 ax[0].set_xlabel("epoch")
 ax[0].legend()
 ep, err = zip(*result.history["validation"])
 ax[1].semilogy(ep, err, "o-")
-ax[1].axhline(0.1597, color="r", ls="--", label="paper's test error (0.1597 %)")
+ax[1].axhline(0.1597, color="r", ls="--", label="paper's error on its 30 benchmark inputs (0.1597 %)")
 ax[1].set_xlabel("epoch")
 ax[1].set_ylabel("validation relative $\\ell_2$ error [%]")
 ax[1].legend()
@@ -97,12 +122,13 @@ gen = torch.Generator().manual_seed(7)
 u_off = -5 + 10 * torch.rand(P.offgrid_inputs, 4, dtype=torch.float64, generator=gen)
 sol_off = solve_equilibrium(model, u_off)
 assert bool(sol_off.converged.all())
+TEST_SET = f"test split ({len(te)} grid inputs)"
+OFF_SET = f"{len(u_off)} random inputs between grid points"
 acc = pd.DataFrame([
-    {"inputs": "test split (grid)", "count": len(te), **evaluate_predictions(model, q_test, q_all[te], u_all[te], q_zero)},
-    {"inputs": "random, between grid points", "count": len(u_off),
-     **evaluate_predictions(model, reloaded.predict(u_off), sol_off.q, u_off, q_zero)},
+    {"network": name, "inputs": label, "count": len(uu), **evaluate_predictions(model, n.predict(uu), qq, uu, q_zero)}
+    for name, n in (("PINN (ours)", reloaded), ("PINN (paper's recipe)", net_paper))
+    for label, uu, qq in ((TEST_SET, u_all[te], q_all[te]), (OFF_SET, u_off, sol_off.q))
 ])
-acc["paper's test rel_l2_pct"] = [0.1597, np.nan]
 write_table(acc, "04_pinn_accuracy")
 acc
 
@@ -117,6 +143,10 @@ acc
 #   `predict()` within 1e-12), evaluated by a small C kernel that `ccrlib.native` compiles on first
 #   use; where no C compiler exists it falls back to NumPy, and the cell below says which ran.
 #   The NumPy evaluation is timed too, and so is `predict()`, which also checks its input;
+# * **the PINN as plain PyTorch**: the same network called as an ordinary `torch.nn.Module`, one
+#   input at a time under `torch.no_grad()`, with no compiled kernel and no tracing. This is the
+#   counterpart of the paper's timing, and the row that stands beside its "Direct PINN";
+# * **the PINN trained with the paper's recipe**, timed the same way (same architecture);
 # * **the paper's solver**: LM with three-point finite differences (notebook 02);
 # * **our solver**, cold (from the model's cached zero-input equilibrium) and warm (from the
 #   equilibrium of a neighbouring grid input);
@@ -157,8 +187,22 @@ with torch_threads(1):      # one input at a time: a second thread only adds syn
     q_numpy = torch.from_numpy(np.stack([numpy_predictor(x) for x in U_b.numpy()]))
     assert torch.allclose(q_numpy, net.predict(U_b, warn=False), rtol=0, atol=1e-12)
     t_predict = per_input_median(lambda x: net.predict(x, warn=False), U_b, warm_up, timed)
+
+    def plain_forward(n):
+        def f(x):
+            with torch.no_grad():
+                return n.physical(x)
+        return f
+
+    t_torch = per_input_median(plain_forward(net), U_b, warm_up, timed)
+    t_torch_paper = per_input_median(plain_forward(net_paper), U_b, warm_up, timed)
+    with torch.no_grad():
+        q_torch = torch.stack([net.physical(x) for x in U_b])
+        q_paper = torch.stack([net_paper.physical(x) for x in U_b])
+    assert torch.allclose(q_torch, q_pinn, rtol=1e-12, atol=1e-12 * float(q_pinn.abs().max())), \
+        "plain PyTorch and the fast predictor must give the same q"
     print(f"PINN forward ({predictor.backend}): {t_pinn * 1e3:.4f} ms median; NumPy: {t_numpy * 1e3:.4f} ms; "
-          f"predict(): {t_predict * 1e3:.4f} ms")
+          f"plain PyTorch: {t_torch * 1e3:.4f} ms; predict(): {t_predict * 1e3:.4f} ms")
     for k in range(k_b):
         nb = solve_equilibrium(model, neighbour_u[k])
         for name, start in (("cold", None), ("warm", nb), ("hybrid", q_pinn[k])):
@@ -172,22 +216,34 @@ t_hybrid_batch = time_call(lambda: solve_equilibrium(model, U_b, q0=q_pinn), rep
                            warmup=1).median / k_b
 
 
-def summarize(name, q, median_s):
-    Ep, en = residual_norms(model, q, U_b)
-    return {"method": name, "rel_l2_pct": relative_l2(q, Q_ref), "mean_E_phys": float(Ep.mean()),
+BENCH_SET = f"{k_b} benchmark inputs"
+
+
+def summarize(name, q, median_s, u=U_b, q_ref=Q_ref, inputs=BENCH_SET):
+    Ep, en = residual_norms(model, q, u)
+    return {"method": name, "inputs": inputs, "rel_l2_pct": relative_l2(q, q_ref), "mean_E_phys": float(Ep.mean()),
             "mean_e": float(en.mean()), "median_time_ms": 1e3 * median_s}
 
 
+t_lm = float(lm.seconds.median())
 table3 = pd.DataFrame([
-    summarize("PINN (forward pass)", q_pinn, t_pinn),
-    *([summarize("PINN (forward pass, NumPy backend)", q_numpy, t_numpy)] if predictor.backend == "c" else []),
+    summarize("PINN (plain PyTorch forward)", q_torch, t_torch),
+    summarize("PINN, paper's recipe (plain PyTorch forward)", q_paper, t_torch_paper),
+    summarize("PINN (NumPy forward)", q_numpy, t_numpy),
+    *([summarize("PINN (compiled C forward)", q_pinn, t_pinn)] if predictor.backend == "c" else []),
     summarize("PINN (predict(), with input checks)", q_pinn, t_predict),
-    summarize("paper's LM solver (ours, faithful)", lm.q, float(lm.seconds.median())),
+    summarize("paper's LM solver (ours, faithful)", lm.q, t_lm),
     summarize("our solver, cold", torch.stack(q_out["cold"]), float(np.median(rows["cold"]))),
     summarize("our solver, warm", torch.stack(q_out["warm"]), float(np.median(rows["warm"]))),
     summarize("hybrid: PINN + our solver (one input)", torch.stack(q_out["hybrid"]), float(np.median(rows["hybrid"]))),
     summarize("hybrid: PINN + our solver (batch, per input)", hybrid_batch.q, t_hybrid_batch),
+    # The accuracy on larger sets, for the same two networks (no timing: the forward pass is the one above).
+    *[summarize(f"{name} on the {where}", n.predict(uu), math.nan, uu, qq, label)
+      for name, n in (("PINN (ours)", net), ("PINN (paper's recipe)", net_paper))
+      for where, label, uu, qq in (("test split", TEST_SET, u_all[te], q_all[te]),
+                                   ("random off-grid inputs", OFF_SET, u_off, sol_off.q))],
 ])
+table3["speedup_vs_lm"] = t_lm * 1e3 / table3["median_time_ms"]
 paper3 = paper_table("table3").rename(columns=lambda c: f"paper: {c}" if c != "method" else "paper method")
 write_table(table3, "table3")
 write_table(paper3, "table3_paper")
@@ -205,7 +261,9 @@ U_grid = u_all
 with torch.inference_mode():
     t_batch = time_call(lambda: fast(U_grid), repeats=5, warmup=1)
 print(f"{len(U_grid)} predictions in {t_batch.median * 1e3:.1f} ms: {len(U_grid) / t_batch.median:,.0f} predictions per second")
-t3 = table3.set_index("method").median_time_ms
-lm_over_pinn = t3["paper's LM solver (ours, faithful)"] / t3["PINN (forward pass)"]
-print(f"speed-up of the PINN forward pass over the paper's solver (ours): {lm_over_pinn:,.0f}x; "
-      f"paper: {17974.2 / 0.1773:,.0f}x")
+speedups = table3.set_index("method").speedup_vs_lm
+paper_t3 = paper_table("table3").set_index("method").median_time_ms
+print(f"speed-up over the paper's LM solver (ours) of one PINN prediction: plain PyTorch "
+      f"{speedups['PINN (plain PyTorch forward)']:,.0f}x, NumPy {speedups['PINN (NumPy forward)']:,.0f}x"
+      + (f", compiled C {speedups['PINN (compiled C forward)']:,.0f}x" if predictor.backend == "c" else "")
+      + f"; paper: {paper_t3['Nonlinear solver'] / paper_t3['Direct PINN']:,.0f}x")

@@ -35,8 +35,9 @@ from ccrlib.paper import paper_table, paper_values
 from ccrlib.plots import save_figure
 from ccrlib.profiles import get_profile
 from ccrlib.tables import write_table
-from ccrlib.transfer import (FineTuneConfig, PretrainConfig, fine_tune, marker_metrics, paper_weights, pretrain,
-                             recording_transfer_data, save_transfer_model, simulation_transfer_data)
+from ccrlib.transfer import (TERMS, FineTuneConfig, PretrainConfig, effective_gradient_ratios, fine_tune,
+                             fine_tuning_weights, marker_metrics, paper_weights, pretrain, recording_transfer_data,
+                             save_transfer_model, simulation_transfer_data)
 
 P = get_profile(profile)
 # One thread: the steps here are small (mini-batches of 64, physics on a few samples), so a second
@@ -144,17 +145,45 @@ print(f"largest marker displacement {1e3 * np.abs(rec.dp).max():.2f} mm; largest
 # network supplies q_ref; every mini-batch minimises w_p L_p,exp + w_q L_q,ref and one in three adds
 # α_phys = 0.05 times the four physics terms on two of its samples; AdamW (batch 64, weight decay
 # 1e-6, clipping at 2), 100 epochs at 5e-5 then 50 at 1e-5; the epoch of lowest validation marker
-# RMSE is kept. The **control** is the same fine-tuning without the physics terms (α_phys = 0).
-# The paper reports one run; we repeat the fine-tuning over seeds (mini-batch order and physics
+# RMSE is kept. Three variants start from the same pretrained network, with the same seeds:
+#
+# * **after fine-tuning**: the paper's calibrated weights, retained from pretraining as the paper does;
+# * **our gradient-norm weights**: the same recipe with the weights that the paper's rule (w_i = g_p / g_i)
+#   gives for this model, from the end of the supervised pretraining stage (table above);
+# * **control**: the same fine-tuning without the physics terms (α_phys = 0).
+#
+# The paper reports one run; we repeat every variant over seeds (mini-batch order and physics
 # samples) and report mean ± standard deviation beside the seed-0 run that fills Table IV.
+#
+# First, can the physics terms act at all? The effective ratio of a term is α w_i g_i / (w_p g_p):
+# its weighted gradient norm against the marker term's, on the experimental training part at the
+# start of fine-tuning (g_q = 0 there: the network still equals its frozen reference).
 
 # %%
-variants = {"after fine-tuning": P.finetune_alpha, "fine-tuned without physics terms (control)": 0.0}
+CALIBRATED = "fine-tuned with our gradient-norm weights"
+CONTROL = "fine-tuned without physics terms (control)"
+variants = {"after fine-tuning": (P.finetune_alpha, "pretraining"),
+            CALIBRATED: (P.finetune_alpha, "calibrated"),
+            CONTROL: (0.0, "pretraining")}
+train = exp_parts["train"]
+with torch.no_grad():
+    q_ref_train = net_sim(net_sim.standardize_dl(train.dl))[1]
+ratio_table = pd.DataFrame({"term": TERMS})
+for label, which in (("paper's weights", "pretraining"), ("our gradient-norm weights", "calibrated")):
+    ratios = effective_gradient_ratios(model, net_sim, ref, train, fine_tuning_weights(net_sim, which),
+                                       P.finetune_alpha, q_ref=q_ref_train)
+    ratio_table["gradient norm g_i"] = [ratios[t]["grad_norm"] for t in TERMS]
+    ratio_table[f"{label}: weight"] = [ratios[t]["weight"] for t in TERMS]
+    ratio_table[f"{label}: effective ratio"] = [ratios[t]["effective_ratio"] for t in TERMS]
+write_table(ratio_table, "05_finetuning_gradient_ratios", float_format="{:.3g}")
+ratio_table
+
+# %%
 test = exp_parts["test"]
 runs, models, predictions = [], {}, {"before fine-tuning": net_sim.predict(test.dl)[0]}
-for name, alpha in variants.items():
+for name, (alpha, which) in variants.items():
     for seed in range(P.finetune_seeds):
-        cfg = FineTuneConfig(stages=P.finetune_stages, alpha_phys=alpha, seed=seed)
+        cfg = FineTuneConfig(stages=P.finetune_stages, alpha_phys=alpha, weights=which, seed=seed)
         res = fine_tune(model, ref, net_sim, exp_parts["train"], exp_parts["validation"], cfg, progress=True)
         p_hat, _ = res.net.predict(test.dl)
         m = marker_metrics(p_hat, test.dp)
@@ -186,7 +215,7 @@ plt.show()
 # ## Table IV: before and after fine-tuning, on the held-out test configurations
 
 # %%
-order = ["before fine-tuning", "fine-tuned without physics terms (control)", "after fine-tuning"]
+order = ["before fine-tuning", CONTROL, CALIBRATED, "after fine-tuning"]
 metrics = {name: marker_metrics(predictions[name], test.dp) for name in order}
 columns = ["rmse_mm", "mean_error_mm", "max_error_mm", "r2", "within_1mm_pct"]
 table4 = pd.DataFrame([{"model": name, **{c: metrics[name][c] for c in columns}} for name in order])
@@ -213,27 +242,37 @@ print(f"data: {source}. Ours: seed-0 run (mean ± std over {P.finetune_seeds} fi
 table4_view
 
 # %% [markdown]
-# What do the physics terms add? The same seed gives the two variants the same mini-batches, so
-# the per-seed difference of the test RMSE isolates them:
+# What do the physics terms add, at either weighting? The same seed gives the three variants the
+# same mini-batches, so the per-seed difference of the test RMSE against the control isolates them:
 
 # %%
 paired = runs.pivot(index="seed", columns="model", values="rmse_mm")
-diff = paired["after fine-tuning"] - paired["fine-tuned without physics terms (control)"]
 # Each measured displacement carries the noise of its own measurement; that of the mean of the
 # zero-input measurements (eq. 32) is the same offset in every sample, which a network can absorb.
 noise_floor = 1e3 * np.sqrt(3) * proxy.marker_noise if recording is None else float("nan")
-print(f"test RMSE with minus without physics terms: {1e3 * diff.mean():+.2f} ± {1e3 * diff.std():.2f} µm "
-      f"over {len(diff)} seeds (RMSE after fine-tuning {paired['after fine-tuning'].mean():.4f} mm"
-      + (f"; the proxy's marker noise alone gives about {noise_floor:.3f} mm)" if recording is None else ")"))
+comparison = []
+for name in ("after fine-tuning", CALIBRATED):
+    diff = 1e3 * (paired[name] - paired[CONTROL])
+    comparison.append({"variant": name, "mean test RMSE [mm]": paired[name].mean(),
+                       "std over seeds [mm]": paired[name].std(), "minus control: mean [µm]": diff.mean(),
+                       "minus control: std [µm]": diff.std(), "seeds better than control": int((diff < 0).sum())})
+comparison.append({"variant": CONTROL, "mean test RMSE [mm]": paired[CONTROL].mean(),
+                   "std over seeds [mm]": paired[CONTROL].std()})
+comparison = pd.DataFrame(comparison)
+write_table(comparison, "05_finetuning_weights_comparison", float_format="{:.4g}")
+best = comparison.loc[comparison["mean test RMSE [mm]"].idxmin(), "variant"]
+print(f"lowest mean test RMSE over {len(paired)} seeds: {best}"
+      + (f"; the proxy's marker noise alone gives about {noise_floor:.3f} mm" if recording is None else ""))
+comparison
 
 # %% [markdown]
 # ## Fig. 4: marker RMSE per marker
 
 # %%
 fig, ax = plt.subplots(figsize=(7, 3.2))
-width = 0.27
+width = 0.8 / len(order)
 for j, name in enumerate(order):
-    ax.bar(np.arange(8) + (j - 1) * width, metrics[name]["per_marker_rmse_mm"], width, label=name)
+    ax.bar(np.arange(8) + (j - (len(order) - 1) / 2) * width, metrics[name]["per_marker_rmse_mm"], width, label=name)
 ax.set_xticks(np.arange(8), MARKER_NAMES, fontsize=8)
 ax.set_ylabel("RMSE [mm]")
 ax.set_title(f"marker RMSE on the test configurations — {source}", fontsize=9)
