@@ -13,8 +13,9 @@ from ccrlib.data import experimental_config, load_or_generate
 from ccrlib.experiment import group_split
 from ccrlib.networks import ModelFileError, n_parameters
 from ccrlib.transfer import (FineTuneConfig, PretrainConfig, TransferData, TransferNetwork, calibrated_weights,
-                             fine_tune, load_transfer_model, loss_terms, marker_metrics, paper_weights, pretrain,
-                             save_transfer_model, simulation_transfer_data, training_statistics)
+                             effective_gradient_ratios, fine_tune, fine_tuning_weights, load_transfer_model,
+                             loss_terms, marker_metrics, paper_weights, pretrain, save_transfer_model,
+                             simulation_transfer_data, term_gradient_norms, training_statistics)
 
 LEVELS = (-5.0, -2.5, 0.0, 2.5, 5.0)
 
@@ -210,3 +211,45 @@ def test_rejected_simulated_samples_are_left_out(model):
     arrays["converged"][zero] = False
     with pytest.raises(ValueError, match="no accepted zero-input sample"):
         simulation_transfer_data(model, type(ds)(ds.config, arrays, ds.meta))
+
+
+def test_effective_gradient_ratios(model, sim):
+    """The ratio is alpha w_i g_i / (w_p g_p), with g_q = 0 when the reference is the network itself."""
+    _, ref, parts = sim
+    torch.manual_seed(0)
+    net = TransferNetwork(training_statistics(parts["train"]))
+    train = parts["train"]
+    w = {"p": 2.0, "q": 0.5, "fk": 3.0, "l": 0.25, "eq": 1e4, "con": 7.0}
+    r = effective_gradient_ratios(model, net, ref, train, w, alpha_phys=0.05, n_physics=8)
+    g = term_gradient_norms(model, net, ref, train, n_physics=8)
+    assert set(r) == set(w) and r["p"]["effective_ratio"] == 1.0
+    for k in w:
+        scale = 0.05 if k in ("fk", "l", "eq", "con") else 1.0
+        assert r[k]["scale"] == scale and r[k]["grad_norm"] == g[k] > 0
+        assert abs(r[k]["effective_ratio"] - scale * w[k] * g[k] / (2.0 * g["p"])) <= 1e-12 * r[k]["effective_ratio"]
+    with torch.no_grad():
+        q_self = net(net.standardize_dl(train.dl))[1]
+    r0 = effective_gradient_ratios(model, net, ref, train, w, alpha_phys=0.05, q_ref=q_self, n_physics=8)
+    assert r0["q"]["grad_norm"] == 0.0 and r0["q"]["effective_ratio"] == 0.0
+    # calibrated weights make every unscaled ratio one
+    cal, _ = calibrated_weights(model, net, ref, train, n_physics=8)
+    r1 = effective_gradient_ratios(model, net, ref, train, cal, alpha_phys=1.0, n_physics=8)
+    assert all(abs(v["effective_ratio"] - 1.0) < 1e-12 for v in r1.values())
+
+
+def test_fine_tuning_weights_choice(model, sim):
+    _, ref, parts = sim
+    pre = pretrain(model, ref, parts["train"], parts["validation"],
+                   PretrainConfig(supervised_epochs=2, physics_epochs=1, physics_batch=4)).net
+    assert fine_tuning_weights(pre, "pretraining") == pre.meta["weights"] == paper_weights()
+    assert fine_tuning_weights(pre, "paper") == paper_weights()
+    assert fine_tuning_weights(pre, "calibrated") == pre.meta["calibrated_weights"] != paper_weights()
+    exp = TransferData(parts["train"].dl, parts["train"].dp + 1e-4, parts["train"].u, None, "test")
+    val = TransferData(parts["validation"].dl, parts["validation"].dp + 1e-4, parts["validation"].u, None, "test")
+    res = fine_tune(model, ref, pre, exp, val, FineTuneConfig(stages=((1, 5e-5),), batch_size=32, weights="calibrated"))
+    assert res.weights == pre.meta["calibrated_weights"] and res.net.meta["weights"] == res.weights
+    with pytest.raises(ValueError, match="weights"):
+        FineTuneConfig(weights="ours")
+    bare = TransferNetwork(training_statistics(parts["train"]), meta={"weights": paper_weights()})
+    with pytest.raises(ValueError, match="calibrated_weights"):
+        fine_tuning_weights(bare, "calibrated")
