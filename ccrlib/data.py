@@ -2,17 +2,18 @@
 
 A dataset is determined by a :class:`DatasetConfig` (model parameters and discretization, input grid,
 solver and tolerances) and by the code that computes it; the SHA-256 of both names its file
-``data/<name>-<hash>.npz``. Files are written atomically (a temporary file in the same folder, then
-``os.replace``), carry their configuration and a checksum of every array, and are checked on load.
+``data/<name>-<hash>.npz``. Files are written atomically (:func:`ccrlib.paths.atomic_write`: a
+per-process temporary file in the same folder, then ``os.replace``, with the umask's permissions),
+carry their configuration and a checksum of every array, and are checked on load. Two processes
+generating the same dataset at once both succeed; the last rename wins (the arrays are equal).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import glob
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -164,17 +165,11 @@ def generate_dataset(config: DatasetConfig, progress: bool = True) -> Dataset:
 
 def save_dataset(ds: Dataset) -> Path:
     """Write ``ds`` atomically to its cache path; an interrupted write leaves no file behind."""
-    path = ds.config.path()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".partial", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
             np.savez(fh, meta=np.array(json.dumps(ds.meta)), **ds.arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+
+    return paths.atomic_write(ds.config.path(), write)
 
 
 def load_dataset(config: DatasetConfig, path: Path | None = None) -> Dataset:
@@ -205,11 +200,16 @@ def load_or_generate(config: DatasetConfig, progress: bool = True) -> tuple[Data
 
     Returns (dataset, reused). A cached file that is corrupted or does not match raises
     :class:`DatasetError` naming it (delete it to regenerate); it is never served. Stale partial
-    files from interrupted runs are removed first.
+    files of interrupted runs are removed first; those of a live process (another generation of
+    the same dataset, still writing) are left to it (:func:`ccrlib.paths.remove_stale_partials`).
     """
     path = config.path()
-    for stale in path.parent.glob(path.stem + ".*.partial"):
-        stale.unlink(missing_ok=True)
+    paths.remove_stale_partials(path)
+    # Versions before atomic_write named partial files ``<stem>.<random>.partial``; nothing that
+    # writes ``path`` now uses such a name (an older version has another digest, so another path).
+    for legacy in path.parent.glob(glob.escape(path.stem) + ".*.partial"):
+        if not legacy.name.startswith(path.name + "."):
+            legacy.unlink(missing_ok=True)
     if path.exists():
         return load_dataset(config), True
     ds = generate_dataset(config, progress=progress)

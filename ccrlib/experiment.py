@@ -21,18 +21,21 @@ Recording format (``ccr-recording/1``), CSV, one row per static measurement:
 
 Rows whose commanded input is zero are the zero-input measurements; their mean is the reference
 of eq. (32). Extra columns (time stamps, say) are allowed and ignored.
+
+The file is UTF-8 text, ``,``-separated, ``.`` as the decimal point; a UTF-8 byte-order mark
+(Excel's "CSV UTF-8") and blank lines at the end are accepted. :func:`load_recording` says what
+is wrong with anything else (another encoding or separator, a value in another unit, ...).
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
 import dataclasses
 import hashlib
 import io
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -149,11 +152,15 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
         an unknown input identifier, commanded inputs that do not match it, a duplicated
         (input_id, repeat), no zero-input measurement, another format version in the header,
         the zero input's tendon displacements not zero, repeats of one input with different
-        commanded displacements, or values whose size says they are in another unit.
+        commanded displacements, values whose size says they are in another unit (tendon
+        displacements above 5 mm, or all below 1e-3 mm while the markers move by millimetres:
+        metres under ``dl*_mm``), text that is not UTF-8 (the line of the first bad byte), a
+        ``;`` or tab separator, or a blank line between measurements. A UTF-8 byte-order mark
+        and blank lines at the end are accepted.
     """
     path = Path(path)
     src = str(path)
-    text = path.read_text()
+    text = _read_text(path.read_bytes(), src)
     meta, body, first_line = {}, [], None
     for number, line in enumerate(text.splitlines(), start=1):
         if first_line is None and line.startswith("#"):
@@ -170,8 +177,15 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
         body.append(line)
     if first_line is None:
         _fail(None, None, "no header row (the file is empty)", src)
+    while not body[-1].strip():           # blank lines at the end (editors and spreadsheets add them)
+        body.pop()
     rows = list(csv.reader(io.StringIO("\n".join(body))))
     header = [h.strip() for h in rows[0]]
+    if "input_id" not in header:
+        for sep, name in ((";", "';'"), ("\t", "a tab")):
+            if "input_id" in (h.strip().strip('"') for h in body[0].split(sep)):
+                _fail(first_line, None, f"the file seems to use {name} as separator; expected ',' "
+                      "(and '.' as the decimal point)", src)
     seen = {}
     for pos, name in enumerate(header):
         if name in seen:
@@ -191,8 +205,12 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
     first_of: dict[tuple[str, int], int] = {}
     for r, row in enumerate(rows[1:]):
         line = first_line + 1 + r
+        if not "".join(row).strip():
+            _fail(line, None, "a blank line among the measurements (only blank lines at the end are allowed)", src)
         if len(row) != len(header):
-            _fail(line, None, f"{len(row)} fields, the header has {len(header)}", src)
+            sep = next((f" (the line seems to use {name} as separator; expected ',')" for c, name in
+                        ((";", "';'"), ("\t", "a tab")) if len(body[r + 1].split(c)) == len(header)), "")
+            _fail(line, None, f"{len(row)} fields, the header has {len(header)}{sep}", src)
         iid = row[seen["input_id"]].strip()
         if not (len(iid) == 5 and iid[0] == "G" and iid[1:].isascii() and iid[1:].isdigit()
                 and int(iid[1:]) < len(grid)):
@@ -233,6 +251,36 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
     return Recording(np.array(ids), index, repeat, u, dl, markers, markers[zero].mean(axis=0), meta, src)
 
 
+def _read_text(raw: bytes, src: str) -> str:
+    """The file's bytes as text: UTF-8, with or without Excel's byte-order mark."""
+    if raw.startswith(codecs.BOM_UTF8):
+        raw = raw[len(codecs.BOM_UTF8):]
+    if raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        _fail(1, None, "the file is UTF-16 text (Excel's \"Unicode Text\"); the loader reads UTF-8 "
+              "(in Excel: save as \"CSV UTF-8\")", src)
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        before = raw[:exc.start].decode("utf-8").splitlines(keepends=True)
+        line = len(before) + (1 if not before or before[-1].endswith(("\n", "\r")) else 0)
+        column = len(before[-1]) + 1 if before and line == len(before) else 1
+        _fail(line, None, f"byte 0x{raw[exc.start]:02x} (character {column}) is not UTF-8; the loader reads "
+              "UTF-8 text (in Excel: save as \"CSV UTF-8\")", src)
+
+
+# Tendon displacements in metres under the ``dl*_mm`` headers (1000 times too small) are told
+# from true millimetres by the markers: on this platform a marker at station s moves at most about
+# s / r_t ~ 0.4 m / 1.8 mm ~ 220 times its arm's pair displacement (bending: stroke = r_t theta,
+# marker displacement ~ s theta). The hardware proxy's paper-grid recording has strokes up to
+# 0.023 mm for markers moving up to 1.65 mm (median 0.89 mm per input), a ratio of 72; the same file
+# in metres has strokes below 3e-5 "mm". So markers that typically move by more than
+# _DL_CHECK_MARKER_MOVE need strokes of at least 0.5 mm / 220 = 2.3e-3 mm somewhere in the file,
+# and a file whose strokes all stay below _DL_MIN_MAX_STROKE (1e-3 mm) is in another unit. Where
+# the markers barely move (small inputs, inside the friction deadband), nothing is concluded.
+_DL_MIN_MAX_STROKE = 1e-6                   # [m]: 1e-3 mm
+_DL_CHECK_MARKER_MOVE = 0.5e-3              # [m]: median over the moved inputs of the largest marker move
+
+
 def _check_plausible(index, dl, markers, zero, first_line: int, src: str) -> None:
     """Catch values in the wrong unit under the right header, and broken invariants of the format:
     the zero input's tendon displacements are 0 and every repeat of an input has the same
@@ -244,6 +292,16 @@ def _check_plausible(index, dl, markers, zero, first_line: int, src: str) -> Non
     if len(big):
         _fail(line(big[0]), "dl1_mm", f"a tendon displacement of {1e3 * np.abs(dl[big[0]]).max():g} mm: "
               "more than 5 mm, is the file in micrometres?", src)
+    moved = np.flatnonzero(~zero)
+    if len(moved):
+        move = np.linalg.norm(markers[moved] - markers[zero].mean(axis=0), axis=-1).max(axis=1)   # (M,) [m]
+        stroke = np.abs(dl[moved]).max()
+        if np.median(move) > _DL_CHECK_MARKER_MOVE and stroke < _DL_MIN_MAX_STROKE:
+            _fail(line(moved[np.argmax(move)]), "dl1_mm",
+                  f"tendon displacements of at most {1e3 * stroke:.3g} mm while the markers move by "
+                  f"{1e3 * np.median(move):.3g} mm (median over the non-zero inputs): a marker moves at most about "
+                  "220 times its arm's stroke on this platform, so the strokes cannot be that small; "
+                  "are the dl columns in metres? (mm expected)", src)
     off = np.flatnonzero(zero & (np.abs(dl).max(axis=1) > 1e-9))
     if len(off):
         _fail(line(off[0]), "dl1_mm", "the zero input's tendon displacements must be 0 (they are relative to it)", src)
@@ -260,7 +318,7 @@ def _check_plausible(index, dl, markers, zero, first_line: int, src: str) -> Non
 
 
 def write_recording(path, input_index, repeat, u, dl, markers, meta: dict) -> Path:
-    """Write a recording atomically (a temporary file, then ``os.replace``).
+    """Write a recording atomically (:func:`ccrlib.paths.atomic_write`), as UTF-8.
 
     Args:
         input_index (N,) grid indices; repeat (N,); u (N, 4) [N]; dl (N, 3) [m]; markers (N, 8, 3) [m];
@@ -277,15 +335,7 @@ def write_recording(path, input_index, repeat, u, dl, markers, meta: dict) -> Pa
     for k in range(len(u)):
         w.writerow([input_identifier(input_index[k]), int(repeat[k]), *[f"{v:.6g}" for v in u[k]],
                     *[f"{1e3 * v:.12f}" for v in dl[k]], *[f"{1e3 * v:.6f}" for v in markers[k]]])
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".partial", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(out.getvalue())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return paths.atomic_write(path, out.getvalue())             # UTF-8, the umask's permissions
 
 
 PAPER_SPLIT = (571, 122, 124)       # the paper's partition of its 817 recordings (Sec. V-D)
@@ -612,11 +662,12 @@ def load_or_record_proxy(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS, pro
     """The proxy's recording, from its cache file if present, read back through :func:`load_recording`.
 
     Returns (recording, reused). The cache file name holds a hash of the proxy, the nominal model,
-    the grid and the code, so any change records afresh.
+    the grid and the code, so any change records afresh. Two processes recording the same proxy at
+    once both succeed (the recording is deterministic; the last rename wins): partial files of a
+    live writer are left to it (:func:`ccrlib.paths.remove_stale_partials`).
     """
     path = proxy_path(proxy, nominal, levels)
-    for stale in path.parent.glob(path.name + ".*.partial"):
-        stale.unlink(missing_ok=True)
+    paths.remove_stale_partials(path)
     reused = path.exists()
     if not reused:
         record_proxy(proxy, nominal, levels, path=path, progress=progress)
