@@ -5,14 +5,18 @@ q (..., 16): inputs are scaled to [-1, 1] by the training minimum and maximum (e
 (four 128-unit tanh layers, linear output) predicts standardised coordinates, and those are
 de-standardised with the training mean and standard deviation (eq. 21). The normalisation is
 part of the saved model, so ``load_model(path).predict(u)`` needs nothing else.
+
+Model files (:func:`save_blob`, used by :func:`save_model` and by the transfer networks' files)
+carry a SHA-256 checksum of their weights, checked on load, and are refused with non-finite
+weights, at save and at load.
 """
 
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
 import os
-import tempfile
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -23,13 +27,18 @@ from scipy.special import expit
 from torch import nn
 
 __all__ = ["NetworkConfig", "ShapeNetwork", "mlp", "save_model", "load_model", "ModelFileError",
-           "n_parameters", "folded_network", "FastPredictor", "fast_predictor"]
+           "ModelFileWarning", "save_blob", "load_blob", "weights_checksum", "n_parameters", "folded_network", "FastPredictor", "fast_predictor"]
 
 _F64 = torch.float64
 
 
 class ModelFileError(RuntimeError):
-    """A saved model that is unreadable or does not match what the caller asks for."""
+    """A model file that is unreadable, corrupted (its weights do not match their checksum), has
+    non-finite weights, or does not match what the caller asks for; the message names the file."""
+
+
+class ModelFileWarning(UserWarning):
+    """A model file that loads but cannot be checked (written before files carried a checksum)."""
 
 
 @dataclass(frozen=True)
@@ -176,6 +185,7 @@ class FastPredictor:
     """
 
     def __init__(self, model: ShapeNetwork, backend: str = "auto"):
+        _check_shape_network(model)
         act = model.config.activation
         if act not in ("tanh", "relu"):
             raise ValueError(f"FastPredictor supports tanh and relu networks, got activation {act!r}")
@@ -293,8 +303,22 @@ def fast_predictor(model: ShapeNetwork, backend: str = "auto") -> FastPredictor:
     """A :class:`FastPredictor` of ``model``: a callable u (4,) [N] -> q (16,) NumPy array, the same
     numbers as ``model.predict(u)`` (float64) in a fraction of a traced torch module's time
     (benchmarks/network_speed.py). ``backend``: "auto", "c" (the compiled kernel, or an error
-    saying why not) or "numpy"."""
+    saying why not) or "numpy". ``model`` must be a :class:`ShapeNetwork` (a TypeError says so
+    for anything else: a path, or a transfer network)."""
     return FastPredictor(model, backend)
+
+
+def _check_shape_network(model) -> None:
+    """A TypeError saying what a FastPredictor takes, for anything that is not a ShapeNetwork."""
+    if isinstance(model, ShapeNetwork):
+        return
+    what = "takes a ccrlib.networks.ShapeNetwork, e.g. fast_predictor(load_model(path))"
+    if isinstance(model, (str, os.PathLike)):
+        raise TypeError(f"fast_predictor {what}; got the path {str(model)!r}: load it first")
+    if type(model).__name__ == "TransferNetwork":
+        raise TypeError(f"fast_predictor {what}; got a ccrlib.transfer.TransferNetwork (tendon displacements "
+                        "-> coordinates), which it does not support")
+    raise TypeError(f"fast_predictor {what}; got {type(model).__module__}.{type(model).__qualname__}")
 
 
 def save_model(model: ShapeNetwork, path) -> Path:
@@ -306,26 +330,63 @@ def save_model(model: ShapeNetwork, path) -> Path:
     return save_blob(blob, path)
 
 
+_CHECKSUM_KEY = "weights_sha256"
+
+
+def weights_checksum(state_dict: dict) -> str:
+    """SHA-256 (hex) of a state dict's tensors: for each entry in sorted name order, its name, dtype
+    and shape, then its values' bytes in C order, little-endian (the same on any machine)."""
+    h = hashlib.sha256()
+    for name in sorted(state_dict):
+        t = state_dict[name]
+        if not isinstance(t, torch.Tensor):
+            raise TypeError(f"state_dict entry {name!r} is a {type(t).__name__}, not a tensor")
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
+        try:
+            a = t.numpy()
+            data = a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
+        except TypeError:                   # dtypes NumPy lacks (bfloat16): the raw bytes
+            data = t.reshape(-1).view(torch.uint8).numpy().tobytes()
+        h.update(data)
+    return h.hexdigest()
+
+
+def _non_finite(state_dict: dict) -> list[str]:
+    """Names of the floating-point entries with a NaN or an infinite value."""
+    return [name for name, t in state_dict.items()
+            if isinstance(t, torch.Tensor) and (t.is_floating_point() or t.is_complex()) and not bool(torch.isfinite(t).all())]
+
+
 def save_blob(blob: dict, path) -> Path:
-    """``torch.save(blob)`` atomically: a temporary file in the same folder, then ``os.replace``."""
+    """``torch.save(blob)`` atomically (:func:`ccrlib.paths.atomic_write`), with a checksum of the
+    weights ``blob["state_dict"]`` added under ``"weights_sha256"``.
+
+    Raises :class:`ModelFileError` naming ``path`` (and writes nothing) when a weight is NaN or
+    infinite: such a model predicts NaN, and the training that made it has diverged.
+    """
+    from .paths import atomic_write
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".partial", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    sd = blob.get("state_dict")
+    if not isinstance(sd, dict):
+        raise TypeError(f"save_blob: blob['state_dict'] must be a state dict, got {type(sd).__name__}")
+    bad = _non_finite(sd)
+    if bad:
+        raise ModelFileError(f"{path}: not saved: non-finite (NaN or infinite) values in {bad}; "
+                             "the training that produced them has diverged")
+    blob = {**blob, _CHECKSUM_KEY: weights_checksum(sd)}
+    return atomic_write(path, lambda tmp: torch.save(blob, tmp))
 
 
 def load_blob(path, fmt: str) -> dict:
-    """The dict saved by :func:`save_blob` at ``path``, checked to carry ``"format": fmt``.
+    """The dict saved by :func:`save_blob` at ``path``, checked to carry ``"format": fmt``, weights
+    that match their checksum and are finite.
 
-    Raises ``FileNotFoundError`` for a missing file and :class:`ModelFileError` for anything else
-    that is not such a file.
+    A file without a checksum (saved before ccrlib stored one) is loaded with a
+    :class:`ModelFileWarning` that says to resave it; its weights must still be finite.
+    Raises ``FileNotFoundError`` for a missing file and :class:`ModelFileError` naming the file for
+    anything else that is not such a file.
     """
     path = Path(path)
     try:
@@ -336,6 +397,23 @@ def load_blob(path, fmt: str) -> dict:
         raise ModelFileError(f"{path}: not a readable model file ({exc})") from exc
     if not isinstance(blob, dict) or blob.get("format") != fmt:
         raise ModelFileError(f"{path}: not a ccrlib {fmt.split('.')[-1].split('/')[0]} file")
+    sd = blob.get("state_dict")
+    if not isinstance(sd, dict) or not all(isinstance(t, torch.Tensor) for t in sd.values()):
+        raise ModelFileError(f"{path}: incomplete model file (no state_dict of tensors)")
+    stored = blob.get(_CHECKSUM_KEY)
+    if stored is None:
+        kind = fmt.split(".")[-1].split("/")[0]
+        resave = ("save_transfer_model(load_transfer_model(path), path)" if kind == "TransferNetwork"
+                  else "save_model(load_model(path), path)")
+        warnings.warn(f"{path}: the model file has no weights checksum (saved by an older ccrlib), so "
+                      f"corruption cannot be detected; resave it ({resave}) or retrain to add one",
+                      ModelFileWarning, stacklevel=3)
+    elif stored != weights_checksum(sd):
+        raise ModelFileError(f"{path}: the weights do not match their checksum: the file is corrupted; "
+                             "restore it from a copy or retrain")
+    bad = _non_finite(sd)
+    if bad:
+        raise ModelFileError(f"{path}: non-finite (NaN or infinite) weights in {bad}; the model would predict NaN")
     return blob
 
 
