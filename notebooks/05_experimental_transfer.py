@@ -21,6 +21,8 @@ profile = None    # "full" or "smoke"; None -> $CCR_PROFILE, else "full"
 recording = None  # path of a lab's recording (ccr-recording/1 CSV); None -> the synthetic hardware proxy
 
 # %%
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
@@ -72,7 +74,8 @@ for weights in ("paper", "calibrated"):
     print(f"{weights} weights: {pretrained[weights].seconds:.1f} s, selected epoch {pretrained[weights].selected_epoch}")
 net_sim = pretrained["paper"].net
 print(f"trainable parameters: {n_parameters(net_sim)} (paper: {paper_values()['simulation_pretraining']['n_parameters']})")
-save_transfer_model(net_sim, paths.models_dir() / "transfer_pretrained.pt")
+pretrained_path = save_transfer_model(net_sim, paths.models_dir() / "transfer_pretrained.pt")
+print("saved to", pretrained_path.relative_to(paths.results_dir()))
 
 # %%
 weights_table = pd.DataFrame({
@@ -121,7 +124,7 @@ if recording is None:
     rec, reused = load_or_record_proxy(proxy, model, P.dataset_levels, progress=True)
     mismatch = pd.DataFrame(proxy.mismatch_table(model))
     write_table(mismatch, "05_proxy_mismatches")
-    print(f"hardware proxy recording ({'cached' if reused else 'recorded'}): {rec.source}")
+    print(f"hardware proxy recording ({'cached' if reused else 'recorded'}): {Path(rec.source).name} in the data folder")
     display(mismatch)
 else:
     rec = load_recording(recording)          # indexed on the experimental grid of platform.md
@@ -264,6 +267,22 @@ best = comparison.loc[comparison["mean test RMSE [mm]"].idxmin(), "variant"]
 print(f"lowest mean test RMSE over {len(paired)} seeds: {best}"
       + (f"; the proxy's marker noise alone gives about {noise_floor:.3f} mm" if recording is None else ""))
 comparison
+
+# %% [markdown]
+# **Which weighting is better, and why.** On the synthetic proxy (full run, five seeds) the
+# fine-tuning with our gradient-norm weights has the lowest test RMSE, below the control in every
+# seed, by about 0.7 µm; the paper's weights gain about 0.2 µm on the control, within about one
+# standard deviation of the paired differences. The ratio table says why: carried into this model,
+# the paper's weights leave the equilibrium and closure terms at about 1e-10 of the marker term's
+# pull, so whatever the paper's weights add comes from the kinematic and tendon-length terms
+# (about 1e-4 to 1e-3); the rule's own numbers lift the equilibrium and closure terms by seven to
+# eight orders of magnitude, to about 1e-3. Even so every physics term stays below a percent of the
+# marker term at the start of fine-tuning, because the weights were balanced at the end of the
+# supervised pretraining, where the marker term's gradient was small, and at the start of
+# fine-tuning the measured markers are far from the pretrained prediction, so the marker gradient is
+# large. Either way the gains are a micrometre against an RMSE of about 89 µm that sits at the
+# proxy's noise floor: the fine-tuned network is limited by the noise, not by the physics terms, and
+# on this proxy the choice of weights does not matter in practice.
 
 # %% [markdown]
 # ## Fig. 4: marker RMSE per marker
