@@ -111,3 +111,169 @@ def test_remove_stale_partials_keeps_live_writers(tmp_path):
     os.utime(other_host, (past, past))
     assert sorted(remove_stale_partials(target)) == sorted([live, other_host])
     assert unrelated.exists()
+
+
+# =============================================================================================
+# two processes writing one cache file at once
+# =============================================================================================
+
+# Run as ``python -c CHILD kind role sync_dir``. Role A generates and, with its partial file
+# complete on disk, holds its os.replace until B has run all of load_or_generate (or
+# load_or_record_proxy) from the start: B's start-up clean-up meets A's partial file, which is
+# the race of two users generating the same dataset. Then A renames too (the last rename wins).
+CHILD = textwrap.dedent('''
+    import hashlib, json, os, sys, time
+    from pathlib import Path
+
+    kind, role, sync = sys.argv[1], sys.argv[2], Path(sys.argv[3])
+
+    def wait_for(name, seconds=120):
+        deadline = time.monotonic() + seconds
+        while not (sync / name).exists():
+            if time.monotonic() > deadline:
+                sys.exit(f"{role}: gave up waiting for {name}")
+            time.sleep(0.02)
+
+    if kind == "data":
+        from ccrlib.data import experimental_config, load_or_generate
+        cfg = experimental_config(levels=(0.0, 1.0))           # 8 inputs
+
+        def run():
+            ds, reused = load_or_generate(cfg, progress=False)
+            return {"reused": reused, "checksums": ds.meta["checksums"], "path": str(cfg.path())}
+    else:
+        import numpy as np
+        from ccrlib import experiment, make_platform
+
+        levels = (-5.0, 0.0, 5.0)
+        nominal, proxy = make_platform(), experiment.HardwareProxy()
+
+        def fake_record(proxy, nominal, levels, path=None, progress=False):
+            # a small deterministic recording instead of the proxy's minute of solves
+            index = np.array([13, 13, 0, 26])
+            u = experiment.experimental_inputs(levels).numpy()[index]
+            dl = np.array([[0, 0, 0], [0, 0, 0], [-1e-5, -1e-5, -1e-5], [1e-5, 1e-5, 1e-5]])
+            markers = 0.3 + 1e-4 * np.arange(4)[:, None, None] * np.ones((4, 8, 3))
+            markers[1] = markers[0]
+            return experiment.write_recording(path, index, np.array([0, 1, 0, 0]), u, dl, markers,
+                                              {"synthetic": "true"})
+
+        experiment.record_proxy = fake_record
+
+        def run():
+            rec, reused = experiment.load_or_record_proxy(proxy, nominal, levels)
+            path = experiment.proxy_path(proxy, nominal, levels)
+            return {"reused": reused, "rows": len(rec), "path": str(path)}
+
+    if role == "A":
+        real_replace = os.replace
+
+        def replace_when_b_is_done(src, dst):
+            if str(src).endswith(".partial") and not (sync / "a_writing").exists():
+                (sync / "a_writing").write_text(str(src))
+                wait_for("b_done")
+            return real_replace(src, dst)
+
+        os.replace = replace_when_b_is_done
+    else:
+        wait_for("a_writing")
+    try:
+        out = run()
+    finally:
+        if role == "B":
+            (sync / "b_done").write_text("")
+    out["sha256"] = hashlib.sha256(Path(out["path"]).read_bytes()).hexdigest()
+    print(json.dumps(out))
+''')
+
+
+def _run_two_writers(tmp_path, kind):
+    import json
+
+    import ccrlib
+
+    data_dir, sync = tmp_path / "data", tmp_path / "sync"
+    data_dir.mkdir()
+    sync.mkdir()
+    env = dict(os.environ, CCR_DATA=str(data_dir),
+               PYTHONPATH=os.pathsep.join([str(Path(ccrlib.__file__).parents[1]), os.environ.get("PYTHONPATH", "")]))
+    procs = {role: subprocess.Popen([sys.executable, "-c", CHILD, kind, role, str(sync)], env=env,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for role in ("A", "B")}
+    out = {}
+    for role, proc in procs.items():
+        try:
+            stdout, stderr = proc.communicate(timeout=300)
+        except subprocess.TimeoutExpired:
+            for p in procs.values():
+                p.kill()
+            raise
+        assert proc.returncode == 0, f"writer {role} failed:\n{stderr[-3000:]}"
+        out[role] = json.loads(stdout.strip().splitlines()[-1])
+    a_partial = Path((sync / "a_writing").read_text())
+    assert a_partial.parent == data_dir and not a_partial.exists()        # A's own file was renamed
+    assert not list(data_dir.glob("*.partial"))
+    assert not out["A"]["reused"] and not out["B"]["reused"]               # both generated, at once
+    return out, data_dir
+
+
+def test_two_processes_generate_one_dataset_at_once(tmp_path, monkeypatch):
+    from ccrlib.data import experimental_config, load_dataset
+
+    out, data_dir = _run_two_writers(tmp_path, "data")
+    assert out["A"]["checksums"] == out["B"]["checksums"]
+    monkeypatch.setenv("CCR_DATA", str(data_dir))
+    cfg = experimental_config(levels=(0.0, 1.0))
+    assert [p.name for p in data_dir.iterdir()] == [cfg.path().name]
+    assert load_dataset(cfg).meta["checksums"] == out["A"]["checksums"]     # the last rename: A's, intact
+
+
+def test_two_processes_record_one_proxy_at_once(tmp_path):
+    out, data_dir = _run_two_writers(tmp_path, "proxy")
+    assert out["A"]["sha256"] == out["B"]["sha256"] and out["A"]["rows"] == 4
+    assert [p.name for p in data_dir.iterdir()] == [Path(out["A"]["path"]).name]
+
+
+def test_load_or_generate_keeps_a_live_writers_partial(tmp_path, monkeypatch):
+    from ccrlib import data
+
+    monkeypatch.setenv("CCR_DATA", str(tmp_path))
+    cfg = data.experimental_config(levels=(0.0,))
+    path = cfg.path()
+    live = tmp_path / f"{path.name}.{paths._host()}.{os.getpid()}.aa.partial"
+    dead = tmp_path / f"{path.name}.{paths._host()}.{_dead_pid()}.bb.partial"
+    for p in (live, dead):
+        p.write_bytes(b"PK")
+    monkeypatch.setattr(data, "generate_dataset", lambda *a, **k: pytest.fail("must not generate"))
+    path.write_bytes(b"")                   # a cached file: load_dataset is asked, after the clean-up
+    monkeypatch.setattr(data, "load_dataset", lambda config: "cached")
+    assert data.load_or_generate(cfg) == ("cached", True)
+    assert live.exists() and not dead.exists()
+
+
+# =============================================================================================
+# permissions of the files the study writes
+# =============================================================================================
+
+def test_datasets_models_recordings_tables_get_umask_permissions(tmp_path, monkeypatch, umask_022):
+    import numpy as np
+    import pandas as pd
+
+    from ccrlib import data, experiment, networks, tables
+
+    monkeypatch.setenv("CCR_DATA", str(tmp_path / "data"))
+    monkeypatch.setenv("CCR_RESULTS", str(tmp_path / "results"))
+    cfg = data.experimental_config(levels=(0.0,))
+    arrays = {k: np.zeros((1, 2)) for k in data._ARRAYS}
+    ds = data.Dataset(cfg, arrays, {"digest": cfg.digest(), "checksums": data._checksums(arrays)})
+    written = [data.save_dataset(ds)]
+    net = networks.ShapeNetwork(networks.NetworkConfig(hidden=(3,)), [-1] * 4, [1] * 4, [0] * 16, [1] * 16)
+    written.append(networks.save_model(net, tmp_path / "models" / "m.pt"))
+    index = np.array([13, 0])
+    u = experiment.experimental_inputs((-5.0, 0.0, 5.0)).numpy()[index]
+    written.append(experiment.write_recording(tmp_path / "rec.csv", index, [0, 0], u, np.zeros((2, 3)),
+                                              np.full((2, 8, 3), 0.3), {}))
+    written += list(tables.write_table(pd.DataFrame({"a": [1.0]}), "t").values())
+    for p in written:
+        assert _mode(Path(p)) == 0o644, p
+    assert not list(tmp_path.rglob("*.partial")) and not list(tmp_path.rglob("*.tmp"))
