@@ -277,3 +277,166 @@ def test_datasets_models_recordings_tables_get_umask_permissions(tmp_path, monke
     for p in written:
         assert _mode(Path(p)) == 0o644, p
     assert not list(tmp_path.rglob("*.partial")) and not list(tmp_path.rglob("*.tmp"))
+
+
+# =============================================================================================
+# model files: checksum of the weights, finite weights
+# =============================================================================================
+
+def _shape_net(seed=0):
+    import torch
+
+    from ccrlib.networks import NetworkConfig, ShapeNetwork
+
+    torch.manual_seed(seed)
+    return ShapeNetwork(NetworkConfig(hidden=(8, 8)), [-5.0] * 4, [5.0] * 4, [0.0] * 16, [1.0] * 16)
+
+
+def _transfer_net(seed=0):
+    import torch
+
+    from ccrlib.transfer import TransferNetwork
+
+    torch.manual_seed(seed)
+    sizes = {"dl": 3, "dp": 24, "q": 16}
+    stats = {f"{k}_{s}": torch.full((n,), 0.0 if s == "mean" else 1.0, dtype=torch.float64)
+             for k, n in sizes.items() for s in ("mean", "std")}
+    stats.update(dl_min=-torch.ones(3, dtype=torch.float64), dl_max=torch.ones(3, dtype=torch.float64))
+    return TransferNetwork(stats, hidden=(8,))
+
+
+def _flip_a_weight_bit(path: Path, tensor) -> None:
+    """Flip the lowest mantissa bit of the first value of ``tensor`` where the file stores it."""
+    raw = bytearray(path.read_bytes())
+    values = tensor.detach().contiguous().numpy().astype("<f8").tobytes()
+    at = raw.find(values)
+    assert at >= 0 and raw.find(values, at + 1) < 0, "the tensor's bytes must be found once in the file"
+    raw[at] ^= 0x01                                   # little-endian: the first byte is the least significant
+    path.write_bytes(bytes(raw))
+
+
+def test_a_flipped_bit_in_a_weight_is_refused_naming_the_file(tmp_path):
+    import torch
+
+    from ccrlib.networks import ModelFileError, load_model, save_model
+
+    net = _shape_net()
+    path = save_model(net, tmp_path / "pinn.pt")
+    _flip_a_weight_bit(path, net.net[2].weight)
+    # the archive itself still reads: torch.load returns the changed weights without complaint
+    changed = torch.load(path, weights_only=True)["state_dict"]["net.2.weight"]
+    original = net.net[2].weight.detach()
+    assert not torch.equal(changed, original) and float((changed - original).abs().max()) < 1e-15
+    with pytest.raises(ModelFileError, match="checksum") as err:
+        load_model(path)
+    assert str(path) in str(err.value)
+
+
+def test_a_flipped_bit_in_a_transfer_network_is_refused(tmp_path):
+    from ccrlib.networks import ModelFileError
+    from ccrlib.transfer import load_transfer_model, save_transfer_model
+
+    net = _transfer_net()
+    path = save_transfer_model(net, tmp_path / "transfer.pt")
+    assert load_transfer_model(path).meta == net.meta
+    _flip_a_weight_bit(path, net.head_q.weight)
+    with pytest.raises(ModelFileError, match="checksum") as err:
+        load_transfer_model(path)
+    assert str(path) in str(err.value)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_a_non_finite_weight_is_not_saved(tmp_path, value):
+    import torch
+
+    from ccrlib.networks import ModelFileError, save_model
+
+    net = _shape_net()
+    with torch.no_grad():
+        net.net[0].weight[1, 2] = value
+    with pytest.raises(ModelFileError, match="non-finite") as err:
+        save_model(net, tmp_path / "m.pt")
+    assert str(tmp_path / "m.pt") in str(err.value) and "net.0.weight" in str(err.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("with_checksum", [True, False])
+def test_a_non_finite_weight_is_not_loaded(tmp_path, with_checksum):
+    """A file with a NaN weight written by hand (not by save_model), with or without a valid checksum."""
+    import warnings
+
+    import torch
+
+    from ccrlib.networks import ModelFileError, load_model
+
+    net = _shape_net()
+    with torch.no_grad():
+        net.net[4].bias[3] = float("nan")
+    sd = net.state_dict()
+    blob = {"format": "ccrlib.ShapeNetwork/1", "config": {"n_inputs": 4, "n_outputs": 16, "hidden": [8, 8],
+            "activation": "tanh"}, "meta": {}, "state_dict": sd}
+    if with_checksum:
+        from ccrlib.networks import weights_checksum
+
+        blob["weights_sha256"] = weights_checksum(sd)
+    torch.save(blob, tmp_path / "nan.pt")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")               # the no-checksum warning; the error is what counts
+        with pytest.raises(ModelFileError, match="non-finite") as err:
+            load_model(tmp_path / "nan.pt")
+    assert str(tmp_path / "nan.pt") in str(err.value) and "net.4.bias" in str(err.value)
+
+
+def test_a_file_without_checksum_loads_with_a_warning_and_resaves_with_one(tmp_path):
+    """Files saved before the checksum (results/models/*.pt until the study is rerun) still load."""
+    import warnings
+
+    import torch
+
+    from ccrlib.networks import ModelFileWarning, load_model, save_model
+
+    net = _shape_net()
+    old = {"format": "ccrlib.ShapeNetwork/1", "config": {"n_inputs": 4, "n_outputs": 16, "hidden": [8, 8],
+           "activation": "tanh"}, "meta": {"v": 1}, "state_dict": net.state_dict()}
+    path = tmp_path / "old.pt"
+    torch.save(old, path)
+    with pytest.warns(ModelFileWarning, match="no weights checksum") as record:
+        loaded = load_model(path)
+    assert str(path) in str(record[0].message) and "save_model(load_model(path), path)" in str(record[0].message)
+    assert all(torch.equal(v, loaded.state_dict()[k]) for k, v in net.state_dict().items())
+    save_model(loaded, path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again = load_model(path)
+    assert torch.load(path, weights_only=True)["weights_sha256"]
+    assert all(torch.equal(v, again.state_dict()[k]) for k, v in net.state_dict().items())
+
+
+def test_weights_checksum_depends_on_names_shapes_and_values():
+    import torch
+
+    from ccrlib.networks import weights_checksum
+
+    a = {"w": torch.arange(6, dtype=torch.float64).reshape(2, 3), "b": torch.zeros(2, dtype=torch.float64)}
+    base = weights_checksum(a)
+    assert base == weights_checksum(dict(reversed(list(a.items()))))          # a defined order
+    assert base != weights_checksum({**a, "w": a["w"].reshape(3, 2)})
+    assert base != weights_checksum({"v": a["w"], "b": a["b"]})
+    w = a["w"].clone()
+    w[1, 2] = torch.nextafter(w[1, 2], torch.tensor(10.0, dtype=torch.float64))
+    assert base != weights_checksum({**a, "w": w})
+
+
+# =============================================================================================
+# fast_predictor takes a ShapeNetwork
+# =============================================================================================
+
+def test_fast_predictor_says_what_it_takes(tmp_path):
+    from ccrlib.networks import fast_predictor, save_model
+
+    path = save_model(_shape_net(), tmp_path / "m.pt")
+    for wrong, words in ((path, "got the path"), (str(path), "got the path"), (_transfer_net(), "TransferNetwork"),
+                         (object(), "builtins.object")):
+        with pytest.raises(TypeError, match="takes a ccrlib.networks.ShapeNetwork") as err:
+            fast_predictor(wrong, backend="numpy")
+        assert "load_model(path)" in str(err.value) and words in str(err.value)
