@@ -45,9 +45,12 @@ def _fake_results(root: Path, table4: bool) -> Path:
         t2[f"{stem} red. std [%]"] = 1.0
     t2.to_csv(tables / "table2.csv", index=False)
     p3 = paper_table("table3")
-    p3 = p3.replace({"Direct PINN": "PINN (forward pass)", "Nonlinear solver": "paper's LM solver (ours, faithful)"})
-    extra = pd.DataFrame([["our solver, cold", 1e-12, 1e-13, 1e-13, 15.0]], columns=p3.columns)
-    pd.concat([p3, extra]).to_csv(tables / "table3.csv", index=False)
+    p3 = p3.replace({"Direct PINN": "PINN (plain PyTorch forward)", "Nonlinear solver": "paper's LM solver (ours, faithful)"})
+    extra = pd.DataFrame([["our solver, cold", 1e-12, 1e-13, 1e-13, 15.0],
+                          ["PINN (compiled C forward)", 0.1597, 4.456e-4, 1.437e-3, 0.0179742]], columns=p3.columns)
+    t3 = pd.concat([p3, extra])
+    t3.insert(1, "inputs", "30 benchmark inputs")
+    t3.to_csv(tables / "table3.csv", index=False)
     if table4:
         t4 = paper_table("table4").copy()
         t4["model"] = ["before fine-tuning", "after fine-tuning"]
@@ -73,6 +76,11 @@ def test_results_page_puts_every_paper_table_beside_ours(tmp_path: Path) -> None
     assert "fig3_ann_vs_pinn" in page and (tmp_path / "figs" / "fig3_ann_vs_pinn.png").is_file()
     assert page.count("has not written it yet") == 2
     assert "our solver, cold" in page  # our extra Table III rows, without paper columns
+    # The like-for-like pairs: each PINN evaluation's speed-up over the LM solve beside the paper's.
+    like = page[page.index("**Like for like.**"):page.index("Table III, our further rows")]
+    assert "| PINN (plain PyTorch forward) | 30 benchmark inputs | 0.1597 | 0.177 | 101,377 × |" in like
+    assert "| PINN (compiled C forward) | 30 benchmark inputs | 0.1597 | 0.018 | 1,000,000 × |" in like
+    assert "| paper: Direct PINN | its 30 benchmark configurations | 0.1597 | 0.177 | 101,377 × |" in like
 
 
 def test_results_page_says_what_is_missing(tmp_path: Path) -> None:
