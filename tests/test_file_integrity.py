@@ -213,19 +213,26 @@ def _run_two_writers(tmp_path, kind):
     a_partial = Path((sync / "a_writing").read_text())
     assert a_partial.parent == data_dir and not a_partial.exists()        # A's own file was renamed
     assert not list(data_dir.glob("*.partial"))
+    # One file for both (two processes of the same code; the sources are hashed into the name).
+    assert out["A"]["path"] == out["B"]["path"], "the library's sources changed while the test ran"
     assert not out["A"]["reused"] and not out["B"]["reused"]               # both generated, at once
     return out, data_dir
 
 
-def test_two_processes_generate_one_dataset_at_once(tmp_path, monkeypatch):
-    from ccrlib.data import experimental_config, load_dataset
+def test_two_processes_generate_one_dataset_at_once(tmp_path):
+    import json
+
+    import numpy as np
+
+    from ccrlib.data import _checksums
 
     out, data_dir = _run_two_writers(tmp_path, "data")
     assert out["A"]["checksums"] == out["B"]["checksums"]
-    monkeypatch.setenv("CCR_DATA", str(data_dir))
-    cfg = experimental_config(levels=(0.0, 1.0))
-    assert [p.name for p in data_dir.iterdir()] == [cfg.path().name]
-    assert load_dataset(cfg).meta["checksums"] == out["A"]["checksums"]     # the last rename: A's, intact
+    path = Path(out["A"]["path"])
+    assert [p.name for p in data_dir.iterdir()] == [path.name]
+    with np.load(path, allow_pickle=False) as f:                          # the last rename: A's, intact
+        meta = json.loads(str(f["meta"]))
+        assert _checksums({k: f[k] for k in meta["checksums"]}) == meta["checksums"] == out["A"]["checksums"]
 
 
 def test_two_processes_record_one_proxy_at_once(tmp_path):
