@@ -27,7 +27,12 @@ __all__ = ["ClosedChainModel", "ChainState"]
 _F64 = torch.float64
 ARM1, ARM2, OBJ = 0, 1, 2
 _CHUNK = 4096                      # samples per block in batched residual evaluations
-MARKER_NAMES = tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, 5))
+MARKER_NAMES = tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, 5))   # of the default four stations
+
+
+def marker_names(n_stations: int) -> tuple[str, ...]:
+    """Names of the markers of a model with ``n_stations`` marker stations per arm: CR1_M1.., CR2_M1.."""
+    return tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, n_stations + 1))
 
 
 @dataclass
@@ -54,7 +59,12 @@ class ClosedChainModel:
 
     Attributes: ``params`` (:class:`PlatformParameters`), ``n`` generalised coordinates, ``n_c``
     constraint equations, ``n_u = 4`` inputs [N], ``K`` (n, n) generalised stiffness, ``slices``
-    (name -> slice of q), ``marker_names``.
+    (name -> slice of q), ``marker_names`` (one per marker: ``2 * len(params.marker_stations)``,
+    CR1's in the order of the stations, then CR2's).
+
+    Inputs: q (..., n), u (..., 4) and lam (..., n_c) broadcast against each other (batch shapes
+    that do not are a ValueError naming them). An empty batch (a zero in the batch shape) gives
+    empty results of the shapes a non-empty batch would have.
     """
 
     n_u = 4
@@ -104,7 +114,7 @@ class ClosedChainModel:
         o = self.arm_basis.orders
         self.constant_actuation = o[0] is None and all(x is None for x in o[3:])
         self._tendon_forces0 = self._tendon_forces(torch.zeros(self.n, dtype=_F64))
-        self.marker_names = MARKER_NAMES
+        self.marker_names = marker_names(len(p.marker_stations))
         self.fast_single_input = True      # traced single-input path of residual() and the solvers
         self._traces: dict = {}
         self._marker_idx = [self.stack.station(ARM1, x) for x in marker_xbar]
@@ -117,12 +127,12 @@ class ClosedChainModel:
                 f"object_order={p.object_order}, torsion={p.torsion}, n_gauss={p.n_gauss})")
 
     # -- input checks ---------------------------------------------------------------------------
-    def _as_q(self, q) -> torch.Tensor:
+    def _as_q(self, q, name: str = "q") -> torch.Tensor:
         q = torch.as_tensor(q, dtype=_F64)
         if q.ndim == 0 or q.shape[-1] != self.n:
-            raise ValueError(f"q must have shape (..., {self.n}), got {tuple(q.shape)}")
+            raise ValueError(f"{name} must have shape (..., {self.n}), got {tuple(q.shape)}")
         if not torch.isfinite(q).all():
-            raise ValueError("q contains NaN or infinite values")
+            raise ValueError(f"{name} contains NaN or infinite values")
         return q
 
     def _as_u(self, u) -> torch.Tensor:
@@ -133,6 +143,18 @@ class ClosedChainModel:
             raise ValueError("u contains NaN or infinite values")
         return u
 
+    @staticmethod
+    def _batch(**xs: torch.Tensor) -> tuple:
+        """The common batch shape of inputs (..., k), broadcast; a ValueError naming them if there is none."""
+        shapes = [tuple(x.shape[:-1]) for x in xs.values()]
+        try:
+            return tuple(torch.broadcast_shapes(*shapes))
+        except RuntimeError:
+            names = " and ".join(xs)
+            have = ", ".join(f"{k} {s}" for k, s in zip(xs, shapes))
+            raise ValueError(f"the batch shapes of {names} do not broadcast ({have}): give them the same "
+                             "batch shape, or a single one (no batch dimensions) for all") from None
+
     # -- kinematics -----------------------------------------------------------------------------
     def local_coordinates(self, q: torch.Tensor) -> torch.Tensor:
         """Each rod's own coordinates, zero padded. (..., n) -> (..., 3, m)."""
@@ -140,7 +162,14 @@ class ClosedChainModel:
 
     def state(self, q, jacobian: bool = True) -> ChainState:
         """Poses, Jacobians and the closure of the chain at q (batched). See :class:`ChainState`."""
-        return self._state(self._as_q(q), jacobian)
+        q = self._as_q(q)
+        if q.numel() == 0:
+            # The shapes of one sample's state, with the (empty) batch dimensions of q.
+            one = self._state(torch.zeros(1, self.n, dtype=_F64), jacobian)
+            fields = {k: None if v is None else v.new_empty((*q.shape[:-1], *v.shape[1:]))
+                      for k, v in vars(one).items()}
+            return ChainState(**{**fields, "q": q})
+        return self._state(q, jacobian)
 
     def _state(self, q: torch.Tensor, jacobian: bool = True) -> ChainState:
         q_loc = self.local_coordinates(q)
@@ -182,11 +211,16 @@ class ClosedChainModel:
         return self.state(q, jacobian=False).g
 
     def markers(self, q) -> torch.Tensor:
-        """World positions of the eight markers CR1_M1..M4, CR2_M1..M4 [m]. (..., n) -> (..., 8, 3)."""
+        """World positions of the markers [m], named by ``marker_names``: CR1's at the marker stations
+        (``params.marker_stations``, in their order), then CR2's. (..., n) -> (..., M, 3), M =
+        ``2 * len(marker_stations)`` (8 for the platform's four stations)."""
         q = self._as_q(q)
+        M = len(self.marker_names)
+        if q.numel() == 0:
+            return q.new_empty((*q.shape[:-1], M, 3))
         g_rel, _ = self.stack.poses_and_increments(self.local_coordinates(q), jacobian=False)
         p = (self.arm_bases[:, None] @ g_rel[..., :2, self._marker_idx, :, :])[..., :3, 3]
-        return p.reshape(*q.shape[:-1], 8, 3)
+        return p.reshape(*q.shape[:-1], M, 3)
 
     def closure_error(self, q) -> torch.Tensor:
         """e(q) = [log(g_B1^-1 g_A1); log(g_B2^-1 g_A2)] (eqs. 11-13). (..., n) -> (..., 12)."""
@@ -198,7 +232,15 @@ class ClosedChainModel:
 
     # -- statics --------------------------------------------------------------------------------
     def gravity_force(self, st: ChainState) -> torch.Tensor:
-        """Generalised gravity F_g(q) = int J^T M Ad_g^-1 G dX (eq. 9). Returns (..., n)."""
+        """Generalised gravity F_g(q) = int J^T M Ad_g^-1 G dX (eq. 9), at a state with its Jacobians
+        (``state(q)``). Returns (..., n)."""
+        if st.Y is None:
+            raise ValueError("gravity_force needs a state with Jacobians: state(q), not state(q, jacobian=False)")
+        if st.q.numel() == 0:
+            return st.q.new_empty(st.q.shape)
+        return self._gravity_force(st)
+
+    def _gravity_force(self, st: ChainState) -> torch.Tensor:
         grav_base = st.bases[..., :3, :3].transpose(-1, -2) @ self.gravity_vector   # (..., 3, 3)
         f_loc = self.stack.gravity_local(st.g_rel, st.Y, grav_base)
         F = f_loc.reshape(*f_loc.shape[:-2], -1) @ self._scatter
@@ -217,6 +259,8 @@ class ClosedChainModel:
         0, 90, 180, 270 deg (platform.md).
         """
         q = self._as_q(q)
+        if q.numel() == 0:
+            return q.new_empty((*q.shape[:-1], 2, 4)), q.new_empty((*q.shape[:-1], 2, 4, self.n))
         lengths, _ = self.stack.tendon_geometry(self.local_coordinates(q), self.tendon_offsets, slice(0, 2))
         return lengths, self._tendon_forces(q).reshape(*q.shape[:-1], 2, 4, self.n)
 
@@ -232,13 +276,22 @@ class ClosedChainModel:
         """
         u = self._as_u(u)
         _, b = self.tendon_geometry(q)
+        batch = self._batch(q=b[..., 0, 0, :], u=u)
+        if math.prod(batch) == 0:
+            return u.new_empty((*batch, self.n, self.n_u))
         pos = b[..., :, :2, :].reshape(*b.shape[:-3], 4, self.n)          # u1: CR1 0deg, u2: CR1 90deg, ...
         neg = -b[..., :, 2:, :].reshape(*b.shape[:-3], 4, self.n)
         return torch.where((u >= 0)[..., None], pos, neg).transpose(-1, -2)
 
     def actuation_force(self, q, u) -> torch.Tensor:
         """tau_a = B_q(q) u [N m or N]. (..., n), (..., 4) -> (..., n)."""
-        return self._actuation_force(self._as_q(q), self._as_u(u))
+        q, u = self._as_q(q), self._as_u(u)
+        batch = self._batch(q=q, u=u)
+        if math.prod(batch) == 0:
+            return u.new_empty((*batch, self.n))
+        tau = self._actuation_force(q, u)
+        # With constant tendon forces the result does not depend on q; it still has q's batch shape.
+        return tau if tau.shape[:-1] == batch else tau.expand(*batch, self.n).clone()
 
     def _tendon_forces(self, q: torch.Tensor) -> torch.Tensor:
         """Generalised forces per unit tension of the eight tendons, (..., 8, n): CR1 0, 90, 180,
@@ -256,7 +309,10 @@ class ClosedChainModel:
 
     def elastic_energy(self, q) -> torch.Tensor:
         """Elastic energy of the three rods [J]. (..., n) -> (...)."""
-        return self.stack.elastic_energy(self.local_coordinates(self._as_q(q))).sum(-1)
+        q = self._as_q(q)
+        if q.numel() == 0:
+            return q.new_empty(q.shape[:-1])
+        return self.stack.elastic_energy(self.local_coordinates(q)).sum(-1)
 
     def gravitational_potential(self, q) -> torch.Tensor:
         """V_g = -int rho A g . p dX over the three rods [J] (quadrature of eq. 9). (..., n) -> (...)."""
@@ -265,12 +321,21 @@ class ClosedChainModel:
         return -(w * (p @ self.gravity_vector)).sum((-1, -2))
 
     def generalized_force(self, q, u, st: ChainState | None = None) -> torch.Tensor:
-        """f = B_q u + F_g - K q, the unconstrained static imbalance (eq. 10). Returns (..., n)."""
-        st = self.state(q) if st is None else st
-        return self._generalized_force(st, self._as_u(u))
+        """f = B_q u + F_g - K q, the unconstrained static imbalance (eq. 10). Returns (..., n).
+
+        ``st``: the state at q, if already computed (``state(q)``); q is then not used."""
+        u = self._as_u(u)
+        if st is not None and st.Y is None:
+            raise ValueError("generalized_force needs a state with Jacobians: state(q), not state(q, jacobian=False)")
+        q = self._as_q(q) if st is None else st.q
+        batch = self._batch(q=q, u=u)
+        if math.prod(batch) == 0:
+            return u.new_empty((*batch, self.n))
+        st = self._state(q) if st is None else st
+        return self._generalized_force(st, u)
 
     def _generalized_force(self, st: ChainState, u: torch.Tensor) -> torch.Tensor:
-        return self._actuation_force(st.q, u) + self.gravity_force(st) - st.q @ self.K
+        return self._actuation_force(st.q, u) + self._gravity_force(st) - st.q @ self.K
 
     def projector(self, q) -> torch.Tensor:
         """P(q) = I - A^T (A A^T)^-1 A, the orthogonal projector onto null(A) (eq. 16). (..., n, n)."""
@@ -284,14 +349,21 @@ class ClosedChainModel:
 
     def projected_equilibrium(self, q, u) -> torch.Tensor:
         """E_phys = P(q) [B_q u + F_g - K q] (eq. 17). (..., n), (..., 4) -> (..., n)."""
-        st = self.state(q)
-        return self._project(st.A, self._generalized_force(st, self._as_u(u)))
+        q, u = self._as_q(q), self._as_u(u)
+        batch = self._batch(q=q, u=u)
+        if math.prod(batch) == 0:
+            return u.new_empty((*batch, self.n))
+        st = self._state(q)
+        return self._project(st.A, self._generalized_force(st, u))
 
     def residual(self, q, u) -> torch.Tensor:
         """The complete static residual E = [E_phys; e] (eq. 18). (..., n), (..., 4) -> (..., n + n_c)."""
         q, u = self._as_q(q), self._as_u(u)
         if self._single(q, u):
             return self._traced("residual", self._residual_block, q, u)
+        batch = self._batch(q=q, u=u)
+        if math.prod(batch) == 0:
+            return u.new_empty((*batch, self.n + self.n_c))
         return self._residual(q, u)
 
     # -- single-input fast path -----------------------------------------------------------------
@@ -340,7 +412,13 @@ class ClosedChainModel:
         lam = torch.as_tensor(lam, dtype=_F64)
         if lam.ndim == 0 or lam.shape[-1] != self.n_c:
             raise ValueError(f"lam must have shape (..., {self.n_c}), got {tuple(lam.shape)}")
-        return self._kkt_residual(self._as_q(q), lam, self._as_u(u))
+        if not torch.isfinite(lam).all():
+            raise ValueError("lam contains NaN or infinite values")
+        q, u = self._as_q(q), self._as_u(u)
+        batch = self._batch(q=q, lam=lam, u=u)
+        if math.prod(batch) == 0:
+            return u.new_empty((*batch, self.n + self.n_c))
+        return self._kkt_residual(q, lam, u)
 
     def _kkt_residual(self, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() or not self._single(q, lam, u):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 
 __all__ = ["PlatformParameters", "make_platform"]
@@ -15,7 +16,16 @@ __all__ = ["PlatformParameters", "make_platform"]
 
 @dataclass(frozen=True)
 class PlatformParameters:
-    """Every number of the platform (platform.md) and of its GVS discretization (paper, Sec. IV-A)."""
+    """Every number of the platform (platform.md) and of its GVS discretization (paper, Sec. IV-A).
+
+    Checked at construction, each error naming its field: lengths, diameters, Young's moduli, the
+    base separation and the tendon offset must be positive, densities and gravity non-negative,
+    Poisson ratios in (-1, 0.5), all finite; the orders non-negative integers, ``n_gauss`` positive,
+    ``zanna_order`` 2 or 4. ``marker_stations``: one or more stations X in (0, arm_length], the same
+    on both arms, in the order of the markers (stored as a tuple of floats); the model then has
+    ``2 * len(marker_stations)`` markers. ``arm_order=0`` with ``object_order=0`` and no torsion is
+    refused: those 12 coordinates make a mechanism whose closure equations are dependent.
+    """
 
     # Continuum arms CR1, CR2 (paper, Sec. V-A)
     arm_length: float = 0.400            # L [m]
@@ -32,7 +42,7 @@ class PlatformParameters:
     object_poisson_ratio: float = 0.3
     object_density: float = 6450.0       # [kg/m^3]
     gravity: float = 9.81                # [m/s^2], along world -z
-    marker_stations: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)   # X of the 4 markers on each arm [m]
+    marker_stations: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)   # X of the markers on each arm [m]
     # Discretization (paper, Sec. IV-A; SoRoSim conventions)
     arm_order: int = 1                   # Legendre order of each arm's bending strains
     object_order: int = 0                # Legendre order of the object's bending strains
@@ -41,24 +51,66 @@ class PlatformParameters:
     zanna_order: int = 4                 # 4: two-point Zanna collocation; 2: midpoint
 
     def __post_init__(self):
+        """Check every field at construction; an error names the field and says what it must be."""
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name == "marker_stations":
-                if not all(0 < x <= self.arm_length for x in v):
-                    raise ValueError(f"marker_stations must lie in (0, arm_length], got {v}")
-            elif f.name == "torsion":
+                continue                                   # after arm_length (below)
+            if f.name == "torsion":
                 if not isinstance(v, bool):
                     raise ValueError(f"torsion must be True or False, got {v!r}")
-            elif f.name in ("arm_order", "object_order", "n_gauss", "zanna_order"):
-                if not isinstance(v, int) or v < 0 or (f.name == "n_gauss" and v < 1):
-                    raise ValueError(f"{f.name} must be a non-negative integer (n_gauss >= 1), got {v!r}")
+            elif f.name in _INTEGER_FIELDS:
+                least = 1 if f.name == "n_gauss" else 0
+                if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < least:
+                    kind = "a positive" if least else "a non-negative"
+                    raise ValueError(f"{f.name} must be {kind} integer, got {v!r}")
+            elif isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+                raise ValueError(f"{f.name} must be a finite number, got {v!r}")
             elif f.name.endswith("poisson_ratio"):
                 if not -1 < v < 0.5:
                     raise ValueError(f"{f.name} must lie in (-1, 0.5), got {v!r}")
-            elif not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{f.name} must be a finite non-negative number, got {v!r}")
+            elif f.name in _POSITIVE_FIELDS:
+                if not v > 0:
+                    raise ValueError(f"{f.name} must be positive, got {v!r}{_POSITIVE_FIELDS[f.name]}")
+            elif not v >= 0:
+                raise ValueError(f"{f.name} must be non-negative, got {v!r}")
         if self.zanna_order not in (2, 4):
             raise ValueError(f"zanna_order must be 2 or 4, got {self.zanna_order}")
+        self._check_marker_stations()
+        if self.arm_order == 0 and self.object_order == 0 and not self.torsion:
+            raise ValueError(
+                "arm_order=0 with object_order=0 and torsion=False is not supported: the chain then has "
+                "12 coordinates for its 12 closure equations, and the closure equations are dependent "
+                "(three constant-curvature, bending-only rods make a one-degree-of-freedom mechanism: "
+                "the constraint Jacobian has rank 11 at every closed configuration), so the reaction "
+                "wrenches are not unique and the KKT and projection systems are singular. "
+                "Use arm_order >= 1, object_order >= 1 or torsion=True")
+
+    def _check_marker_stations(self):
+        v = self.marker_stations
+        try:
+            stations = tuple(v)
+        except TypeError:
+            raise ValueError(f"marker_stations must be a sequence of stations X [m], got {v!r}") from None
+        if not stations:
+            raise ValueError("marker_stations must hold at least one station X [m] per arm, got none")
+        for x in stations:
+            if isinstance(x, bool) or not isinstance(x, numbers.Real) or not math.isfinite(x):
+                raise ValueError(f"marker_stations must hold finite numbers X [m], got {v!r}")
+        if not all(0 < x <= self.arm_length for x in stations):
+            raise ValueError(f"marker_stations must lie in (0, arm_length] = (0, {self.arm_length}] m, got {v!r}")
+        # A tuple of floats, whatever sequence was given: the parameters are hashable (cache keys).
+        object.__setattr__(self, "marker_stations", tuple(float(x) for x in stations))
+
+
+_INTEGER_FIELDS = ("arm_order", "object_order", "n_gauss", "zanna_order")
+# Fields that must be strictly positive, with the reason where it is not obvious.
+_POSITIVE_FIELDS = {
+    "arm_length": "", "arm_diameter": "", "arm_youngs_modulus": "",
+    "object_length": "", "object_diameter": "", "object_youngs_modulus": "",
+    "base_separation": " (the arms' bases must be apart)",
+    "tendon_offset": " (with no offset the tendons have no moment arm: the inputs would do nothing)",
+}
 
 
 def make_platform(**overrides):
@@ -74,6 +126,4 @@ def make_platform(**overrides):
     unknown = sorted(set(overrides) - known)
     if unknown:
         raise TypeError(f"make_platform() got unknown parameter(s) {unknown}; known: {sorted(known)}")
-    if "marker_stations" in overrides:
-        overrides["marker_stations"] = tuple(float(x) for x in overrides["marker_stations"])
     return ClosedChainModel(PlatformParameters(**overrides))
