@@ -19,7 +19,7 @@ import torch
 
 from ccrlib import arch_guess, make_platform, solve_equilibrium
 from ccrlib.solvers import EquilibriumSolution, solve_lm_baseline
-from helpers import F64, platform, t64
+from helpers import F64, path_tol, platform, t64
 
 N, NC = 16, 12
 TOL = 1e-10                                   # solve_equilibrium's default tolerance
@@ -42,6 +42,8 @@ def norms(model, q, u):
 def assert_reported_norms_are_true(model, sol, u):
     """The norms a solution reports are the residual's at the q it returns (no stale values)."""
     Ep, en = norms(model, sol.q, u)
+    # Relative: the reported norms come from the same operations on the same batch as model.residual
+    # (equal to the bit on every kernel tried), while a stale norm would be off by orders of magnitude.
     torch.testing.assert_close(sol.E_phys_norm, Ep, rtol=1e-12, atol=1e-15)
     torch.testing.assert_close(sol.e_norm, en, rtol=1e-12, atol=1e-15)
 
@@ -185,18 +187,21 @@ def test_lm_with_a_tiny_evaluation_budget_is_not_accepted():
     assert int(lm.nfev[0]) > 0 and float(lm.seconds[0]) > 0
 
 
-def test_lm_with_a_hopeless_budget_tries_every_guess():
-    """max_nfev = 1: no guess can get anywhere; the input is rejected after every guess was tried."""
+def test_lm_with_a_hopeless_budget_is_rejected_within_it():
+    """max_nfev = 1 (the total budget of an input): no guess can get anywhere; the input is rejected,
+    and the fallback guesses get no evaluations beyond the budget."""
     model = platform(True)
     U = t64(U_PAIR[:1])
-    one = solve_lm_baseline(model, U, max_nfev=1, extra_guesses=0)
-    all_ = solve_lm_baseline(model, U, max_nfev=1, extra_guesses=2)
+    with pytest.warns(RuntimeWarning, match="max_nfev"):
+        one = solve_lm_baseline(model, U, max_nfev=1, extra_guesses=0)
+    with pytest.warns(RuntimeWarning, match="max_nfev"):
+        all_ = solve_lm_baseline(model, U, max_nfev=1, extra_guesses=2)
     for lm in (one, all_):
         assert lm.accepted.tolist() == [False]
         R = model.residual(lm.q[0], U[0])
         assert float(torch.linalg.vector_norm(R)) >= LM_ACCEPT     # really not a solution
         assert float(lm.E_norm[0]) >= LM_ACCEPT                    # and not reported as one
-    assert int(all_.nfev[0]) > int(one.nfev[0])                   # the fallback guesses were tried
+    assert int(all_.nfev[0]) == int(one.nfev[0]) == 1               # the budget is the total
 
 
 # =============================================================================================
@@ -222,8 +227,9 @@ def test_batched_solve_equals_per_sample_solves(batch):
         one = solve_equilibrium(model, U[i])
         assert one.q.shape == (N,) and one.converged.shape == ()
         assert bool(one.converged)
-        torch.testing.assert_close(one.q, sol.q[i], rtol=0, atol=1e-12)
-        torch.testing.assert_close(one.lam, sol.lam[i], rtol=0, atol=1e-12)
+        # batch and single solves take the same iterations on other kernels: rounding apart (5e-16 seen)
+        torch.testing.assert_close(one.q, sol.q[i], rtol=0, atol=path_tol(sol.q[i], 1.0, rel=1e-12))
+        torch.testing.assert_close(one.lam, sol.lam[i], rtol=0, atol=path_tol(sol.lam[i], 1.0, rel=1e-12))
 
 
 def _same_equilibrium(model, U, ref, other):
@@ -268,6 +274,7 @@ def test_warm_start_from_the_answer_is_a_fixed_point(batch):
     model, U, ref = batch
     again = solve_equilibrium(model, U, q0=ref)
     _same_equilibrium(model, U, ref, again)
+    # u - u0 = 0 makes the predictor step exactly zero and ref passes the tolerance: q comes back as it was
     torch.testing.assert_close(again.q, ref.q, rtol=0, atol=1e-13)
 
 
