@@ -37,6 +37,27 @@ def t64(x) -> torch.Tensor:
     return torch.as_tensor(x, dtype=F64)
 
 
+EPS = float(torch.finfo(F64).eps)            # 2.22e-16
+
+
+def path_tol(*magnitudes, rel: float = 1e-13) -> float:
+    """Absolute tolerance for two float64 evaluations of one quantity that may take different code
+    paths: batched vs single input, traced vs eager, another MKL / OpenBLAS kernel or ATen vector
+    width (SSE, AVX2, AVX-512 sum and fuse in different orders, so the last bits differ by CPU).
+
+    ``rel`` times the largest magnitude among ``magnitudes`` (tensors, arrays or numbers): the size
+    of the numbers that round, which for a result with cancellation (a residual, a difference) is
+    that of its terms, not of the result. The default, 1e-13, is about 450 eps: rounding of a chain
+    of operations, and still far below what a wrong formula, index or batch layout gives.
+    """
+    m = 0.0
+    for x in magnitudes:
+        if isinstance(x, torch.Tensor):
+            x = x.detach().cpu().double().numpy()
+        m = max(m, float(np.max(np.abs(np.asarray(x, dtype=float)))))
+    return rel * m
+
+
 def newton_solve(fun, x0: torch.Tensor, tol: float = 1e-14, max_iter: int = 40) -> torch.Tensor:
     """Plain Newton on fun(x) = 0 (x of shape (N,)) with the autograd Jacobian; raises if not converged."""
     x = x0.clone().to(F64)

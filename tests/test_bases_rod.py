@@ -19,8 +19,14 @@ from scipy.integrate import quad
 from ccrlib import lie
 from ccrlib.bases import STRAIN_COMPONENTS, StrainBasis, bending_basis, legendre
 from ccrlib.rod import OpenRod, RodSection, RodStack, quadrature_grid
-from helpers import (ARM_D, ARM_E, ARM_EI, ARM_L, ARM_NU, ARM_RHO, F64, R_T, central_difference,
-                     elastica, newton_solve, rod_tip_ode, t64)
+from helpers import (ARM_D, ARM_E, ARM_EI, ARM_L, ARM_NU, ARM_RHO, EPS, F64, R_T, central_difference,
+                     elastica, newton_solve, path_tol, rod_tip_ode, t64)
+
+# Tolerances. Absolute ones of 1e-15..1e-13 compare closed forms with O(0.1-10) numbers made by
+# elementwise operations (Legendre recurrences, strains, arcs) or by a few 4x4 products and quadrature
+# sums: IEEE-rounded, so a few ulps on any CPU. Out-of-plane components of planar problems are exact
+# zeros (products with exact zeros). Two evaluations along different code paths (batched vs single,
+# a stack vs separate rods, analytic vs autograd) use helpers.path_tol, relative to their magnitude.
 
 
 def arm(density: float = ARM_RHO) -> RodSection:
@@ -47,7 +53,7 @@ def test_legendre_matches_numpy():
         P = legendre(t64(x), order).numpy()
         assert P.shape == (len(x), order + 1)
         for j in range(order + 1):
-            np.testing.assert_allclose(P[:, j], legval(x, j), rtol=0, atol=1e-14)
+            np.testing.assert_allclose(P[:, j], legval(x, j), rtol=0, atol=1e-14)    # |P| <= 1: 1.7e-15 seen
 
 
 def test_legendre_batched_shape():
@@ -65,7 +71,7 @@ def test_legendre_orthogonal_under_gauss(n_gauss):
     for i in range(2 * n_gauss):
         for j in range(2 * n_gauss - i):
             ref = 1.0 / (2 * i + 1) if i == j else 0.0
-            assert abs(np.sum(ws * P[:, i] * P[:, j]) - ref) < 1e-14, (i, j)
+            assert abs(np.sum(ws * P[:, i] * P[:, j]) - ref) < 1e-14, (i, j)   # sums of O(1) terms: 8e-16 seen
 
 
 @pytest.mark.parametrize("n_gauss", [1, 2, 5, 10])
@@ -74,10 +80,11 @@ def test_quadrature_grid(n_gauss):
     assert len(xs) == len(ws) == n_gauss + 2
     assert xs[0] == 0.0 and xs[-1] == 1.0 and ws[0] == 0.0 and ws[-1] == 0.0
     assert np.all(np.diff(xs) > 0)
-    assert abs(ws.sum() - 1.0) < 1e-15
+    # sums of at most 12 positive O(1) terms (numpy normalises the weights): a few ulps, 3e-16 seen
+    assert abs(ws.sum() - 1.0) < 8 * EPS
     assert np.all(ws[1:-1] > 0)
     for k in range(2 * n_gauss):                      # exact up to degree 2N - 1
-        assert abs(np.sum(ws * xs ** k) - 1.0 / (k + 1)) < 1e-15, k
+        assert abs(np.sum(ws * xs ** k) - 1.0 / (k + 1)) < 8 * EPS, k
     # ... and not beyond: for x^(2N) the Gauss error is (N!)^4 / ((2N + 1) ((2N)!)^2) (so it really is
     # the N-point Gauss-Legendre rule)
     k = 2 * n_gauss
@@ -94,11 +101,11 @@ def test_quadrature_grid_extra_stations():
     assert np.all(np.diff(xs) > 0)
     for x in (0.25, 0.75, 0.9):
         i = int(np.argmin(abs(xs - x)))
-        assert abs(xs[i] - x) < 1e-15 and ws[i] == 0.0
+        assert abs(xs[i] - x) < 1e-15 and ws[i] == 0.0                         # stored as given: exact
     # the nonzero-weight stations are exactly the Gauss rule
     np.testing.assert_array_equal(xs[ws > 0], xs0[ws0 > 0])
     np.testing.assert_array_equal(ws[ws > 0], ws0[ws0 > 0])
-    assert abs(ws.sum() - 1.0) < 1e-15
+    assert abs(ws.sum() - 1.0) < 8 * EPS
     with pytest.raises(ValueError):
         quadrature_grid(5, (1.2,))
     with pytest.raises(ValueError):
@@ -224,7 +231,7 @@ def test_strains_are_basis_times_q_plus_reference():
     q = t64(np.random.default_rng(3).normal(size=B.n))
     xi = st.strains(q[None, None, :])[0, 0]
     ref = B(t64(xs)) @ q + t64([0, 0, 0, 1, 0, 0])
-    torch.testing.assert_close(xi, ref, rtol=0, atol=1e-14)
+    torch.testing.assert_close(xi, ref, rtol=0, atol=path_tol(ref))             # two products of |ref| ~ 10
 
 
 # =============================================================================================
@@ -244,7 +251,7 @@ def test_tendon_bent_arc(phi_deg):
     assert kappa == pytest.approx(0.0843747, abs=1e-7)                              # gvs-notes T1
     # bending vector: curvature about z moves the tangent towards +y, about -y towards +z
     q_ref = np.array([-ARM_L * kappa * d[2], 0.0, ARM_L * kappa * d[1], 0.0])
-    np.testing.assert_allclose(q.numpy(), q_ref, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(q.numpy(), q_ref, rtol=0, atol=1e-13)           # Newton to 1e-14 over EI/L ~ 0.3
     # exact circular arc in the plane spanned by x and d
     tip = rod.poses(q)[-1].numpy()
     x_ref = math.sin(kappa * ARM_L) / kappa
@@ -290,7 +297,7 @@ def test_tendon_lengths_and_forces_on_an_arc():
     qg = t64(np.random.default_rng(4).normal(scale=0.5, size=B.n))
     J = torch.autograd.functional.jacobian(lambda x: st.tendon_geometry(x[None, None, :], offsets)[0][0, 0], qg)
     _, f = st.tendon_geometry(qg[None, None, :], offsets)
-    torch.testing.assert_close(f[0, 0], -J, rtol=0, atol=1e-15)
+    torch.testing.assert_close(f[0, 0], -J, rtol=0, atol=path_tol(J))           # analytic vs autograd
     torch.testing.assert_close(f[0, 0], -central_difference(
         lambda x: st.tendon_geometry(x[None, None, :], offsets)[0][0, 0], qg), rtol=0, atol=1e-9)
 
@@ -363,6 +370,7 @@ def test_axial_tip_load_stretches_by_PL_over_EA():
     A = math.pi * ARM_D ** 2 / 4
     P = 150.0
     q = newton_solve(lambda q: rod.residual(q, tip_force=t64([P, 0.0, 0.0])), torch.zeros(2, dtype=F64))
+    # atol for the zero: Newton's 1e-14 residual over the axial stiffness E A / L ~ 1e6 N is 1e-20
     np.testing.assert_allclose(q.numpy(), [P / (ARM_E * A), 0.0], rtol=1e-13, atol=1e-17)
     tip = rod.poses(q)[-1, :3, 3].numpy()
     np.testing.assert_allclose(tip, [ARM_L * (1 + P / (ARM_E * A)), 0, 0], rtol=0, atol=1e-15)
@@ -382,6 +390,7 @@ def test_small_tip_load_with_shear_is_timoshenko():
     ref = P * ARM_L ** 3 / (3 * ARM_EI) + P * ARM_L / (s.shear_modulus * s.area)
     tip = rod.poses(q)[-1, :3, 3].numpy()
     assert tip[1] == pytest.approx(ref, rel=1e-8)
+    # out of plane only through Newton's 1e-22 residual and cos(pi / 2) = 6e-17 times the 2e-7 m deflection
     assert abs(tip[2]) < 1e-20 and tip[0] == pytest.approx(ARM_L, abs=1e-12)
     # the shear strain is the shear force over G A: local -z, i.e. q_shear_z = -P / G A
     assert float(q[B.column("shear_z", 0)]) == pytest.approx(-P / (s.shear_modulus * s.area), rel=1e-8)
@@ -524,14 +533,14 @@ def test_stack_of_rods_equals_separate_rods():
         one = RodStack([s], [b], [gr])
         go, Jo = one.kinematics(qr[None, :])
         S = len(gr[0])
-        torch.testing.assert_close(g[r, :S], go[0], rtol=0, atol=1e-15)
-        torch.testing.assert_close(J[r, :S, :, :b.n], Jo[0], rtol=0, atol=1e-15)
-        torch.testing.assert_close(J[r, :, :, b.n:], torch.zeros_like(J[r, :, :, b.n:]), rtol=0, atol=0)
+        torch.testing.assert_close(g[r, :S], go[0], rtol=0, atol=path_tol(go, 1.0))
+        torch.testing.assert_close(J[r, :S, :, :b.n], Jo[0], rtol=0, atol=path_tol(Jo, 1.0))
+        torch.testing.assert_close(J[r, :, :, b.n:], torch.zeros_like(J[r, :, :, b.n:]), rtol=0, atol=0)  # padding
         # padding steps change nothing: the remaining stations repeat the tip
-        torch.testing.assert_close(g[r, S:], go[0, -1].expand_as(g[r, S:]), rtol=0, atol=1e-15)
+        torch.testing.assert_close(g[r, S:], go[0, -1].expand_as(g[r, S:]), rtol=0, atol=path_tol(go, 1.0))
         assert both.tip(r) == S - 1
-    torch.testing.assert_close(both.stiffness()[1, :b2.n, :b2.n], RodStack([s2], [b2], [g2]).stiffness()[0],
-                               rtol=1e-15, atol=0)
+    K2 = RodStack([s2], [b2], [g2]).stiffness()[0]
+    torch.testing.assert_close(both.stiffness()[1, :b2.n, :b2.n], K2, rtol=1e-13, atol=path_tol(K2))
 
 
 def test_kinematics_batched():
@@ -542,8 +551,8 @@ def test_kinematics_batched():
     for i in range(2):
         for j in range(3):
             gi, Ji = st.kinematics(q[i, j])
-            torch.testing.assert_close(g[i, j], gi, rtol=0, atol=1e-15)
-            torch.testing.assert_close(J[i, j], Ji, rtol=0, atol=1e-15)
+            torch.testing.assert_close(g[i, j], gi, rtol=0, atol=path_tol(gi, 1.0))
+            torch.testing.assert_close(J[i, j], Ji, rtol=0, atol=path_tol(Ji, 1.0))
 
 
 # =============================================================================================

@@ -15,8 +15,13 @@ import pytest
 import torch
 
 from ccrlib import lie, make_platform
-from helpers import (ARM_EI, ARM_L, BASE_SEP, F64, OBJ_EI, OBJ_L, R_T, central_difference, equilibrium,
-                     platform, t64)
+from helpers import (ARM_EI, ARM_L, BASE_SEP, EPS, F64, OBJ_EI, OBJ_L, R_T, central_difference, equilibrium,
+                     path_tol, platform, t64)
+
+# Tolerances. Closed forms checked to 1e-15..1e-14 m (or rad) are O(0.1-1) numbers that a few
+# 4x4 products and quadrature sums of O(1) entries produce: a few ulps (1 ulp of 0.6 = 1.1e-16) on
+# any CPU. Two evaluations of one quantity along different code paths (batched vs single, traced vs
+# eager, two formulas) use helpers.path_tol: a relative tolerance at the magnitude of what rounds.
 
 U_T5 = (5.0, -3.0, -2.0, 4.0)
 
@@ -68,7 +73,7 @@ def test_base_frames_and_straight_markers(model):
     g = model.state(torch.zeros(16, dtype=F64)).g
     cr1 = t64([[0, 1, 0, 0], [0, 0, 1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
     cr2 = t64([[0, -1, 0, BASE_SEP], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
-    torch.testing.assert_close(g[0, 0], cr1, rtol=0, atol=0)
+    torch.testing.assert_close(g[0, 0], cr1, rtol=0, atol=0)         # the base frames are constants: exact
     torch.testing.assert_close(g[1, 0], cr2, rtol=0, atol=0)
     X = t64([0.1, 0.2, 0.3, 0.4])
     ref = torch.zeros(8, 3, dtype=F64)
@@ -102,8 +107,8 @@ def test_object_sits_on_its_free_joint(model):
     q[8] = 0.0                                               # object bends about its local z only
     st = model.state(q)
     g0 = lie.exp_se3(q[10:])
-    torch.testing.assert_close(st.g[2, 0], g0, rtol=0, atol=1e-15)
-    torch.testing.assert_close(st.g[2], g0 @ st.g_rel[2], rtol=0, atol=1e-15)
+    torch.testing.assert_close(st.g[2, 0], g0, rtol=0, atol=path_tol(g0, 1.0))
+    torch.testing.assert_close(st.g[2], g0 @ st.g_rel[2], rtol=0, atol=path_tol(st.g[2], 1.0))
     # the object with constant curvature kz: its tip, in its base frame, is the arc
     th = float(q[9])
     k = th / OBJ_L
@@ -120,7 +125,7 @@ def test_closure_error_definition(model):
         t = model._tip
         e1 = lie.log_se3(torch.linalg.inv(g[2, 0]) @ g[0, t[0]])
         e2 = lie.log_se3(torch.linalg.inv(g[2, t[2]]) @ g[1, t[1]] @ Ry)
-        torch.testing.assert_close(model.closure_error(q), torch.cat([e1, e2]), rtol=0, atol=1e-13)
+        torch.testing.assert_close(model.closure_error(q), torch.cat([e1, e2]), rtol=0, atol=path_tol(1.0))
 
 
 @pytest.mark.parametrize("which", ["default", "rich"])
@@ -146,7 +151,7 @@ def test_markers_are_the_marker_stations(model):
     g = model.poses(q)
     idx = [model.stack.station(0, x / ARM_L) for x in (0.1, 0.2, 0.3, 0.4)]
     ref = torch.cat([g[0, idx, :3, 3], g[1, idx, :3, 3]])
-    torch.testing.assert_close(model.markers(q), ref, rtol=0, atol=1e-15)
+    torch.testing.assert_close(model.markers(q), ref, rtol=0, atol=path_tol(ref, 1.0))
     assert model.marker_names == tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, 5))
 
 
@@ -182,15 +187,20 @@ def test_constraint_jacobian_at_open_configurations(model, rich, which):
 def test_projector(model):
     for q in (equilibrium(True).q, random_q(model, 3)):
         P, A = model.projector(q), model.constraint_jacobian(q)
-        torch.testing.assert_close(P @ A.T, torch.zeros(16, 12, dtype=F64), rtol=0, atol=1e-12)
-        torch.testing.assert_close(P @ P, P, rtol=0, atol=1e-12)
-        torch.testing.assert_close(P, P.T, rtol=0, atol=1e-12)
+        # P = I - A^T (A A^T)^-1 A: its rounding error scales with cond(A A^T) (2e3 and 1e4 here, so
+        # eps cond = 5e-13 and 2.4e-12; P P - P was 5e-15..3.2e-13 on the MKL kernels), |P|, |A| <= 1
+        tol = 4 * EPS * float(torch.linalg.cond(A @ A.T))
+        torch.testing.assert_close(P @ A.T, torch.zeros(16, 12, dtype=F64), rtol=0, atol=tol)
+        torch.testing.assert_close(P @ P, P, rtol=0, atol=tol)
+        torch.testing.assert_close(P, P.T, rtol=0, atol=tol)
         assert float(torch.trace(P)) == pytest.approx(16 - 12, abs=1e-10)      # A has full rank 12
         # E_phys = P f
         u = t64(U_T5)
         f = model.generalized_force(q, u)
-        torch.testing.assert_close(model.projected_equilibrium(q, u), P @ f, rtol=0, atol=1e-13)
-        torch.testing.assert_close(model.residual(q, u), torch.cat([P @ f, model.closure_error(q)]), rtol=0, atol=1e-13)
+        tol_f = tol * float(f.abs().max())                                     # the same solve, applied to f
+        torch.testing.assert_close(model.projected_equilibrium(q, u), P @ f, rtol=0, atol=tol_f)
+        torch.testing.assert_close(model.residual(q, u), torch.cat([P @ f, model.closure_error(q)]), rtol=0,
+                                   atol=max(tol_f, path_tol(1.0)))
 
 
 # -- stiffness, gravity, tendons --------------------------------------------------------------
@@ -200,7 +210,7 @@ def test_stiffness_is_hessian_of_elastic_energy(model, rich, which):
     m = model if which == "default" else rich
     q = random_q(m, 4)
     H = torch.autograd.functional.hessian(m.elastic_energy, q)
-    torch.testing.assert_close(m.K, H, rtol=0, atol=1e-13)
+    torch.testing.assert_close(m.K, H, rtol=0, atol=path_tol(m.K))
     torch.testing.assert_close(m.elastic_energy(q), 0.5 * q @ m.K @ q, rtol=1e-13, atol=0)
 
 
@@ -211,7 +221,7 @@ def test_default_stiffness_values(model):
     obj = OBJ_EI / OBJ_L
     assert obj == pytest.approx(0.0731134, abs=1e-7)
     np.testing.assert_allclose(K, np.diag(np.concatenate([arm, arm, [obj, obj], np.zeros(6)])),
-                               rtol=1e-13, atol=1e-15)
+                               rtol=1e-13, atol=path_tol(K))                   # zeros: quadrature sums of O(K) terms
 
 
 @pytest.mark.parametrize("which", ["default", "rich"])
@@ -219,7 +229,7 @@ def test_gravity_force_is_minus_gradient_of_potential(model, rich, which):
     m = model if which == "default" else rich
     q = random_q(m, 5)
     F = m.gravity_force(m.state(q))
-    torch.testing.assert_close(F, -torch.func.grad(m.gravitational_potential)(q), rtol=0, atol=1e-13)
+    torch.testing.assert_close(F, -torch.func.grad(m.gravitational_potential)(q), rtol=0, atol=path_tol(F))
 
 
 def test_gravity_on_the_free_joint_is_the_object_weight(model):
@@ -231,6 +241,7 @@ def test_gravity_on_the_free_joint_is_the_object_weight(model):
     m_obj = 6450.0 * math.pi * 1.6e-3 ** 2 / 4 * OBJ_L
     torch.testing.assert_close(F[13:], t64([0.0, 0.0, -9.81 * m_obj]), rtol=1e-14, atol=0)
     # and a straight vertical arm feels no generalised gravity moment in its bending coordinates
+    # (exact zeros here: the lever arms of a straight vertical arm are exactly parallel to gravity)
     torch.testing.assert_close(F[:8], torch.zeros(8, dtype=F64), rtol=0, atol=1e-15)
     assert torch.all(make_platform(gravity=0.0).gravity_force(model.state(q)) == 0)
 
@@ -241,11 +252,11 @@ def test_tendon_forces_are_minus_dl_dq(model, rich, which):
     q = random_q(m, 6)
     lengths, b = m.tendon_geometry(q)
     J = torch.autograd.functional.jacobian(m.tendon_lengths, q)                  # (2, 4, n)
-    torch.testing.assert_close(b, -J, rtol=0, atol=1e-15)
+    torch.testing.assert_close(b, -J, rtol=0, atol=path_tol(J))                 # analytic vs autograd
     torch.testing.assert_close(b, -central_difference(m.tendon_lengths, q), rtol=0, atol=1e-9)
     # straight arms: every tendon is L long
     torch.testing.assert_close(m.tendon_lengths(torch.zeros(m.n, dtype=F64)), torch.full((2, 4), ARM_L, dtype=F64),
-                               rtol=0, atol=1e-15)
+                               rtol=0, atol=1e-15)                             # a sum of O(0.4 m) steps: a few ulps
 
 
 def test_tendon_lengths_on_arcs(model):
@@ -255,6 +266,7 @@ def test_tendon_lengths_on_arcs(model):
     q[2] = 0.9
     l = model.tendon_lengths(q)[0]
     k = 0.9 / ARM_L
+    # closed form of O(0.4 m) numbers from elementwise operations and quadrature sums: a few ulps
     torch.testing.assert_close(l, t64([ARM_L * (1 - R_T * k), ARM_L, ARM_L * (1 + R_T * k), ARM_L]), rtol=0, atol=1e-15)
 
 
@@ -266,8 +278,8 @@ def test_default_actuation_matrix_is_gvs_notes(model):
     for seed in range(2):
         q = random_q(model, seed + 20)
         for u in (t64([1, 2, 3, 4]), t64([-1, -2, -3, -4]), t64([2, -1, 0, -3])):
-            torch.testing.assert_close(model.actuation_matrix(q, u), ref, rtol=0, atol=1e-15)
-            torch.testing.assert_close(model.actuation_force(q, u), ref @ u, rtol=0, atol=1e-15)
+            torch.testing.assert_close(model.actuation_matrix(q, u), ref, rtol=0, atol=path_tol(ref))
+            torch.testing.assert_close(model.actuation_force(q, u), ref @ u, rtol=0, atol=path_tol(ref @ u))
 
 
 def test_actuation_sign_convention(rich):
@@ -279,26 +291,29 @@ def test_actuation_sign_convention(rich):
     dl = torch.autograd.functional.jacobian(m.tendon_lengths, q)                # (arm, tendon, n)
     u = t64([3.0, -2.0, 0.5, -4.0])
     ref = -(3.0 * dl[0, 0] + 2.0 * dl[0, 3] + 0.5 * dl[1, 0] + 4.0 * dl[1, 3])
-    torch.testing.assert_close(m.actuation_force(q, u), ref, rtol=0, atol=1e-15)
+    # analytic tendon forces against autograd Jacobians: relative to their size (r_t u ~ 1e-2 N m)
+    torch.testing.assert_close(m.actuation_force(q, u), ref, rtol=0, atol=path_tol(ref))
     Bq = m.actuation_matrix(q, u)
-    torch.testing.assert_close(Bq @ u, ref, rtol=0, atol=1e-15)
-    torch.testing.assert_close(Bq[:, 0], -dl[0, 0], rtol=0, atol=1e-15)
-    torch.testing.assert_close(Bq[:, 1], dl[0, 3], rtol=0, atol=1e-15)        # -(-dl) times sign(u) = -1
+    torch.testing.assert_close(Bq @ u, ref, rtol=0, atol=path_tol(ref))
+    torch.testing.assert_close(Bq[:, 0], -dl[0, 0], rtol=0, atol=path_tol(dl))
+    torch.testing.assert_close(Bq[:, 1], dl[0, 3], rtol=0, atol=path_tol(dl))  # -(-dl) times sign(u) = -1
     u2 = t64([-1.5, 2.5, -3.0, 1.0])
     ref2 = -(1.5 * dl[0, 2] + 2.5 * dl[0, 1] + 3.0 * dl[1, 2] + 1.0 * dl[1, 1])
-    torch.testing.assert_close(m.actuation_force(q, u2), ref2, rtol=0, atol=1e-15)
+    torch.testing.assert_close(m.actuation_force(q, u2), ref2, rtol=0, atol=path_tol(ref2))
     # batched inputs
     U = torch.stack([u, u2])
-    torch.testing.assert_close(m.actuation_force(q.expand(2, -1), U), torch.stack([ref, ref2]), rtol=0, atol=1e-15)
+    torch.testing.assert_close(m.actuation_force(q.expand(2, -1), U), torch.stack([ref, ref2]), rtol=0,
+                               atol=path_tol(ref, ref2))
 
 
 def test_generalized_force_and_kkt_residual(model):
     q, u, lam = random_q(model, 8), t64(U_T5), t64(np.random.default_rng(1).normal(size=12))
     st = model.state(q)
     f = model.actuation_force(q, u) + model.gravity_force(st) - model.K @ q
-    torch.testing.assert_close(model.generalized_force(q, u), f, rtol=0, atol=1e-14)
+    torch.testing.assert_close(model.generalized_force(q, u), f, rtol=0, atol=path_tol(f, model.K @ q))
     kkt = model.kkt_residual(q, lam, u)
-    torch.testing.assert_close(kkt, torch.cat([-f - st.A.T @ lam, st.e]), rtol=0, atol=1e-14)
+    torch.testing.assert_close(kkt, torch.cat([-f - st.A.T @ lam, st.e]), rtol=0,
+                               atol=path_tol(f, model.K @ q, st.A.T @ lam, 1.0))
 
 
 def test_batched_model_calls(model):
@@ -306,14 +321,20 @@ def test_batched_model_calls(model):
     us = t64([[1, -2, 3, -4], [0, 0, 0, 0], [-5, 5, 2, 1]])
     R = model.residual(qs, us)
     assert R.shape == (3, 28)
+    # Batched and single calls run other MKL kernels (which ones depends on the CPU: with atol=1e-14,
+    # AVX2 / AVX-512 kernels gave 1.75e-14..3.3e-14 and SSE4.2 ones 9e-16). R's force block goes
+    # through (A A^T)^-1 (cond ~1e4, eps cond ~ 2e-12) and its closure block through logs of O(1)
+    # rotations, so the tolerance is 1e-12 of max(1, |R|); a batching error would be O(|R|).
+    tol_r = path_tol(R, 1.0, rel=1e-12)
     for i in range(3):
-        torch.testing.assert_close(R[i], model.residual(qs[i], us[i]), rtol=0, atol=1e-14)
-        torch.testing.assert_close(model.markers(qs)[i], model.markers(qs[i]), rtol=0, atol=1e-15)
-        torch.testing.assert_close(model.constraint_jacobian(qs)[i], model.constraint_jacobian(qs[i]), rtol=0,
-                                   atol=1e-14)
+        torch.testing.assert_close(R[i], model.residual(qs[i], us[i]), rtol=0, atol=tol_r)
+        mk = model.markers(qs[i])
+        torch.testing.assert_close(model.markers(qs)[i], mk, rtol=0, atol=path_tol(mk, 1.0))
+        A = model.constraint_jacobian(qs[i])
+        torch.testing.assert_close(model.constraint_jacobian(qs)[i], A, rtol=0, atol=path_tol(A, 1.0))
     R2 = model.residual(qs.reshape(3, 1, 16).expand(3, 2, 16), us[:, None, :].expand(3, 2, 4))
     assert R2.shape == (3, 2, 28)
-    torch.testing.assert_close(R2[:, 1], R, rtol=0, atol=1e-14)
+    torch.testing.assert_close(R2[:, 1], R, rtol=0, atol=tol_r)
 
 
 def test_zero_density_removes_gravity():
@@ -322,6 +343,7 @@ def test_zero_density_removes_gravity():
     m0 = make_platform(arm_density=0.0, object_density=0.0)
     q, u = random_q(m0, 9), t64(U_T5)
     torch.testing.assert_close(m0.gravity_force(m0.state(q)), torch.zeros(16, dtype=F64), rtol=0, atol=0)
+    # the same operations on the same inputs with an exactly zero gravity term in both: equal to the bit
     torch.testing.assert_close(m0.residual(q, u), make_platform(gravity=0.0).residual(q, u), rtol=0, atol=1e-15)
 
 
@@ -399,14 +421,17 @@ def test_single_input_fast_path_equals_eager():
         model.fast_single_input = False
         eager = model.residual(q, u)
         assert not fast.requires_grad
-        torch.testing.assert_close(fast, eager, rtol=0, atol=1e-15 * (1 + eager.abs().max().item()))
+        # the trace runs the eager operations (equal to the bit here); if another build reorders them,
+        # the residual's solve (cond ~1e4) amplifies rounding as in test_batched_model_calls
+        torch.testing.assert_close(fast, eager, rtol=0, atol=path_tol(eager, 1.0, rel=1e-12))
     # A straight configuration (all step angles zero) and one whose free-joint angle is near pi.
     for q in (torch.zeros(16, dtype=torch.float64),
               torch.cat([q0[:10], torch.tensor([0.0, 0.0, math.pi - 1e-6, 0.1, 0.2, 0.3], dtype=torch.float64)])):
         model.fast_single_input = True
         fast = model.residual(q, torch.ones(4, dtype=torch.float64))
         model.fast_single_input = False
-        torch.testing.assert_close(fast, model.residual(q, torch.ones(4, dtype=torch.float64)), rtol=0, atol=1e-14)
+        eager = model.residual(q, torch.ones(4, dtype=torch.float64))
+        torch.testing.assert_close(fast, eager, rtol=0, atol=path_tol(eager, 1.0, rel=1e-12))
 
 
 def test_fast_path_not_used_when_gradients_are_wanted():

@@ -134,7 +134,9 @@ def _check_dataset(ds, config, model):
     assert a["converged"].dtype == np.bool_ and a["converged"].all()
     assert ds.accepted.all()
     assert a["E_phys_norm"].max() < 1e-10 and a["e_norm"].max() < 1e-10
-    # the stored norms are the residual's at the stored q (recomputed here)
+    # the stored norms are the residual's at the stored q (recomputed here). Generation ran the same
+    # operations on the same batch in this process (datasets go to tmp_path), so the values agree to
+    # the bit (0 seen on every kernel); a stale norm or another q would be off by orders of magnitude.
     R = model.residual(torch.from_numpy(a["q"]), u)
     np.testing.assert_allclose(a["E_phys_norm"], torch.linalg.vector_norm(R[:, :N], dim=-1).numpy(), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(a["e_norm"], torch.linalg.vector_norm(R[:, N:], dim=-1).numpy(), rtol=1e-9, atol=1e-15)

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from ccrlib import make_platform, solve_equilibrium
+from helpers import ARM_L, path_tol
 from ccrlib.experiment import (RECORDING_COLUMNS, HardwareProxy, RecordingError, experimental_inputs, group_split,
                                input_identifier, load_recording, pair_displacements, record_proxy, write_recording)
 
@@ -51,6 +52,7 @@ def test_pair_displacements_match_tendon_lengths(nominal, solved):
     dl = pair_displacements(nominal, sol.q, sol.q[13])
     # pair 2 is CR1's 90/270 deg tendons
     expected = -((L[:, 0, 1] - L0[0, 1]) - (L[:, 0, 3] - L0[0, 3])) / 2
+    # differences of 0.4 m lengths, computed alike: their rounding is a few ulps of 0.4 (5.6e-17 each)
     torch.testing.assert_close(dl[:, 1], expected, rtol=0, atol=1e-15)
 
 
@@ -76,7 +78,7 @@ def test_round_trip_units_and_reference(tmp_path):
     np.testing.assert_array_equal(rec.grid_index, index)
     np.testing.assert_array_equal(rec.repeat, repeat)
     np.testing.assert_allclose(rec.u, u, atol=0)
-    np.testing.assert_allclose(rec.dl, dl, rtol=0, atol=1e-15)            # written in mm with 9 decimals
+    np.testing.assert_allclose(rec.dl, dl, rtol=0, atol=1e-15)            # written in mm with 12 decimals: 5e-16 m
     np.testing.assert_allclose(rec.markers, markers, rtol=0, atol=1e-9)
     np.testing.assert_allclose(rec.reference, markers[:2].mean(0), rtol=0, atol=1e-9)
     np.testing.assert_allclose(rec.dp, rec.markers - rec.reference)       # eq. (32)
@@ -245,7 +247,9 @@ def test_proxy_recording_protocol(proxy_recording, nominal, solved):
     # the recorded displacements are the nominal model's (the commands), so they repeat exactly
     grid, sol = solved
     dl_nom = pair_displacements(nominal, sol.q, sol.q[13])[:, :3].numpy()
-    np.testing.assert_allclose(rec.dl, dl_nom[rec.grid_index], rtol=0, atol=1e-15)
+    # the file rounds to 1e-12 mm (5e-16 m); the proxy solved its inputs in other batches than `solved`,
+    # which moves the 0.4 m tendon lengths by rounding (relative to 0.4 m, not to the 2e-5 m strokes)
+    np.testing.assert_allclose(rec.dl, dl_nom[rec.grid_index], rtol=0, atol=5e-16 + path_tol(ARM_L))
     # compliance and friction: the realised tension stays below the nominal 5 N
     assert 2.0 < float(rec.meta["max_tension_N"]) < 5.0
     # zero-input rows scatter around the reference by the Vicon noise only

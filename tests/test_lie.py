@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from ccrlib import lie
-from helpers import F64, central_difference, random_twist, random_unit, t64
+from helpers import F64, central_difference, path_tol, random_twist, random_unit, t64
 
 SMALL = [1e-9, 1e-5, 1e-3]
 MEDIUM = [0.3]
@@ -27,6 +27,9 @@ SWITCHES = [0.5 - 1e-9, 0.5 + 1e-9, math.asin(0.1) - 1e-9, math.asin(0.1) + 1e-9
 ANGLES = SMALL + MEDIUM + LARGE + SWITCHES
 ids = [f"{a:.10g}" for a in ANGLES]
 
+# Against independent constructions (matrix_exp, inverses, series) of entries of O(1..10): the
+# library's rounding plus the reference's, observed at most 1e-14 on every MKL / ATen kernel tried.
+# The layout checks (atol=0) compare copies and negations of the same numbers, which are exact.
 TOL = 1e-12
 
 
@@ -262,11 +265,13 @@ def test_batch_equals_single_calls():
             "Ad_inv_apply": lie.Ad_inv_apply(g[i], Y[i]),
         }
         for k, v in single.items():
-            torch.testing.assert_close(batched[k][i], v, rtol=0, atol=1e-15, msg=f"{k}[{i}]")
+            # batched and single calls may run other kernels (up to 4.4e-16 apart at |v| ~ 7 here)
+            torch.testing.assert_close(batched[k][i], v, rtol=0, atol=path_tol(v, 1.0), msg=f"{k}[{i}]")
     # several leading dimensions
     x23 = x[:6].reshape(2, 3, 6)
-    torch.testing.assert_close(lie.exp_se3(x23).reshape(6, 4, 4), g[:6], rtol=0, atol=1e-15)
-    torch.testing.assert_close(lie.log_se3(lie.exp_se3(x23)).reshape(6, 6), lie.log_se3(g[:6]), rtol=0, atol=1e-15)
+    torch.testing.assert_close(lie.exp_se3(x23).reshape(6, 4, 4), g[:6], rtol=0, atol=path_tol(g[:6], 1.0))
+    ref = lie.log_se3(g[:6])
+    torch.testing.assert_close(lie.log_se3(lie.exp_se3(x23)).reshape(6, 6), ref, rtol=0, atol=path_tol(ref, 1.0))
 
 
 def test_shape_checks():

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from ccrlib import native
+from helpers import path_tol
 
 ROOT = Path(__file__).resolve().parents[1]
 HAVE_COMPILER = native._compiler()[0] is not None
@@ -68,7 +69,10 @@ def test_compiled_network_equals_numpy(activation, sizes):
     for x in rng.normal(scale=2.0, size=(6, sizes[0])):
         net.input[...] = x
         net.run()
-        np.testing.assert_allclose(net.output, _numpy_network(ws, bs, activation, x), rtol=1e-13, atol=1e-13)
+        # the C loops and NumPy's BLAS sum in other orders (and may fuse): an output near zero carries
+        # the rounding of its O(|output|) terms, so the absolute part scales with the outputs (up to 400)
+        ref = _numpy_network(ws, bs, activation, x)
+        np.testing.assert_allclose(net.output, ref, rtol=1e-13, atol=path_tol(ref, 1.0))
 
 
 @needs_kernel
@@ -125,7 +129,8 @@ def test_run_keeps_its_memory_alive_and_buffers_cannot_be_rebound():
     x = rng.normal(size=3)
     inp[...] = x
     run()
-    np.testing.assert_allclose(out, _numpy_network(ws, bs, "expit", x), rtol=1e-13, atol=1e-13)
+    ref = _numpy_network(ws, bs, "expit", x)
+    np.testing.assert_allclose(out, ref, rtol=1e-13, atol=path_tol(ref, 1.0))
     del junk
     net = native.CompiledNetwork(lib, ws, bs, "expit")
     with pytest.raises(AttributeError):

@@ -21,6 +21,7 @@ from torch import nn
 
 from ccrlib.networks import (ModelFileError, NetworkConfig, ShapeNetwork, load_model, mlp, n_parameters,
                              save_model)
+from helpers import path_tol
 
 F64 = torch.float64
 
@@ -92,6 +93,8 @@ def test_two_branch_experimental_network_parameter_count():
 
 def test_scale_inputs_maps_training_range_to_minus_one_one_affinely():
     net = make_net()
+    # eq. (20) is elementwise arithmetic on O(1) numbers, the same bits on any CPU: exact at the range's
+    # ends (x / x = 1), a few ulps between; the (de)standardisation below likewise
     torch.testing.assert_close(net.scale_inputs(U_MIN), -torch.ones(4, dtype=F64), rtol=0, atol=1e-15)
     torch.testing.assert_close(net.scale_inputs(U_MAX), torch.ones(4, dtype=F64), rtol=0, atol=1e-15)
     # affine in between, per input: u = u_min + t (u_max - u_min)  ->  2 t - 1
@@ -111,6 +114,7 @@ def test_standardize_gives_zero_mean_unit_std_on_training_labels_and_is_inverted
     torch.manual_seed(0)
     net = ShapeNetwork(NetworkConfig(), U_MIN, U_MAX, labels.mean(0), labels.std(0))
     z = net.standardize(labels)
+    # z = (x - mean) / std amplifies rounding by |x| / std (up to 200 here): 6e-14 seen, 1e-12 allowed
     torch.testing.assert_close(z.mean(0), torch.zeros(16, dtype=F64), rtol=0, atol=1e-12)
     torch.testing.assert_close(z.std(0), torch.ones(16, dtype=F64), rtol=0, atol=1e-12)
     # eq. (21) per coordinate, and the inverse both ways
@@ -129,7 +133,8 @@ def test_physical_is_destandardized_network_of_scaled_inputs():
     for layer in net.net:
         x = layer(x)
     ref = Q_MEAN + Q_STD * x
-    torch.testing.assert_close(net.physical(u), ref, rtol=0, atol=1e-14)
+    torch.testing.assert_close(net.physical(u), ref, rtol=0, atol=path_tol(ref, 1.0))
+    # the same operations on the same inputs in this process: identical (atol=0 here and below)
     torch.testing.assert_close(net.physical(u), net.destandardize(net(net.scale_inputs(u))), rtol=0, atol=0)
     assert net.physical(u).requires_grad                       # differentiable (for the physics losses)
 
@@ -162,8 +167,9 @@ def test_predict_inside_range_is_silent_and_equals_physical():
     assert not out.requires_grad
     torch.testing.assert_close(out, net.physical(u).detach(), rtol=0, atol=0)
     # batch dimensions and list inputs (a single input takes another matmul path: last-bit rounding)
-    torch.testing.assert_close(net.predict(u.reshape(11, 1, 4)), out.reshape(11, 1, 16), rtol=0, atol=1e-15)
-    torch.testing.assert_close(net.predict(u[0].tolist()), out[0], rtol=0, atol=1e-15)
+    tol = path_tol(out, 1.0)
+    torch.testing.assert_close(net.predict(u.reshape(11, 1, 4)), out.reshape(11, 1, 16), rtol=0, atol=tol)
+    torch.testing.assert_close(net.predict(u[0].tolist()), out[0], rtol=0, atol=tol)
 
 
 def test_predict_outside_range_warns_and_still_predicts():
@@ -214,7 +220,7 @@ def test_save_load_round_trip(tmp_path):
     u = torch.cat([inputs_in_range(20), U_MAX[None] + 1.0])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        torch.testing.assert_close(loaded.predict(u), net.predict(u), rtol=0, atol=0)
+        torch.testing.assert_close(loaded.predict(u), net.predict(u), rtol=0, atol=0)   # the same weights: identical
     # the expectation check passes when the meta data match
     assert load_model(path, expect={"platform": "abc123"}).meta == META
 
@@ -382,7 +388,8 @@ def test_folded_network_is_the_same_map_and_independent_of_the_model():
     u = torch.rand(7, 4, dtype=torch.float64) * 8 - 4
     folded = folded_network(net)
     with torch.no_grad():
-        torch.testing.assert_close(folded(u), net.physical(u), rtol=0, atol=1e-13)
+        ref = net.physical(u)
+        torch.testing.assert_close(folded(u), ref, rtol=0, atol=path_tol(ref, 1.0))   # other weights, other rounding
         before = net.physical(u).clone()
         folded.float()
         torch.testing.assert_close(net.physical(u), before, rtol=0, atol=0)
@@ -436,23 +443,26 @@ def test_fast_predictor_equals_predict_for_single_inputs(backend):
         out = fast(u[k].numpy())
         assert isinstance(out, np.ndarray) and out.shape == (16,) and out.dtype == np.float64
         outs.append(out)
-    np.testing.assert_allclose(np.stack(outs), ref, rtol=0, atol=1e-12)
+    # NumPy / C against torch's MKL: other summation orders; 1e-12 of the outputs (up to ~10)
+    tol = path_tol(ref, 1.0, rel=1e-12)
+    np.testing.assert_allclose(np.stack(outs), ref, rtol=0, atol=tol)
     # a fresh array each call: the previous result is not overwritten by the next call
     first = fast(u[0].numpy())
     kept = first.copy()
     fast(u[1].numpy())
     assert np.array_equal(first, kept)
     # the same numbers from tensors, lists and other float dtypes
-    np.testing.assert_allclose(fast(u[2]), ref[2], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(fast(u[2].tolist()), ref[2], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(fast(u[2].requires_grad_()), ref[2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast(u[2]), ref[2], rtol=0, atol=tol)
+    np.testing.assert_allclose(fast(u[2].tolist()), ref[2], rtol=0, atol=tol)
+    np.testing.assert_allclose(fast(u[2].requires_grad_()), ref[2], rtol=0, atol=tol)
     np.testing.assert_allclose(fast(np.asarray([1, -2, 1, 3])), net.predict([1.0, -2.0, 1.0, 3.0]).numpy(),
-                               rtol=0, atol=1e-12)
+                               rtol=0, atol=tol)
     # far outside the range the units saturate as tanh does, without overflow
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         far = torch.tensor([1e6, -1e6, 3e5, -1e300], dtype=F64)
-        np.testing.assert_allclose(fast(far.numpy()), net.predict(far).numpy(), rtol=0, atol=1e-12)
+        ref_far = net.predict(far).numpy()
+        np.testing.assert_allclose(fast(far.numpy()), ref_far, rtol=0, atol=path_tol(ref_far, 1.0, rel=1e-12))
     # a non-finite input gives NaN outputs, never finite numbers
     for bad in (np.nan, np.inf, -np.inf):
         out = fast(np.array([0.0, bad, 1.0, 2.0]))
@@ -467,16 +477,17 @@ def test_fast_predictor_batches_and_relu_and_snapshot(backend):
         fast = fast_predictor(net, backend)
         u = inputs_in_range(12)
         ref = net.predict(u).numpy()
-        np.testing.assert_allclose(fast(u.numpy()), ref, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(fast(u.numpy().reshape(3, 4, 4)), ref.reshape(3, 4, 16), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(np.stack([fast(x) for x in u.numpy()]), ref, rtol=0, atol=1e-12)
+        tol = path_tol(ref, 1.0, rel=1e-12)                 # other backends, other summation orders
+        np.testing.assert_allclose(fast(u.numpy()), ref, rtol=0, atol=tol)
+        np.testing.assert_allclose(fast(u.numpy().reshape(3, 4, 4)), ref.reshape(3, 4, 16), rtol=0, atol=tol)
+        np.testing.assert_allclose(np.stack([fast(x) for x in u.numpy()]), ref, rtol=0, atol=tol)
         # rows with a NaN or inf entry are NaN rows, the others unchanged
         rows = u.numpy().copy()
         rows[2, 1], rows[5, 0], rows[7, 3] = np.nan, np.inf, -np.inf
         out = fast(rows)
         assert np.isnan(out[[2, 5, 7]]).all()
         keep = [k for k in range(len(rows)) if k not in (2, 5, 7)]
-        np.testing.assert_allclose(out[keep], ref[keep], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(out[keep], ref[keep], rtol=0, atol=tol)
         # copies and pickles are rebuilt, and predict the same on the same backend
         for other in (copy.deepcopy(fast), pickle.loads(pickle.dumps(fast))):
             assert other.backend == fast.backend

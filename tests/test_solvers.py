@@ -19,7 +19,7 @@ import torch
 from ccrlib import arch_guess, make_platform, solve_equilibrium
 from ccrlib import solvers
 from ccrlib.solvers import EquilibriumSolution, newton_batched
-from helpers import BASE_SEP, F64, MIRROR_X, equilibrium, platform, t64
+from helpers import BASE_SEP, F64, MIRROR_X, equilibrium, path_tol, platform, t64
 
 U_T5 = (5.0, -3.0, -2.0, 4.0)
 ZERO = (0.0, 0.0, 0.0, 0.0)
@@ -39,13 +39,16 @@ def test_newton_batched_solves_independent_samples():
 
     x0 = t64([[1.0, 1.0], [3.0, 0.1], [1.5, 2.0], [2.0, 2.0]])
     x, norm, iters = newton_batched(fun, x0, tol=1e-13, max_iter=50)
+    # Newton to a 1e-13 residual on O(1) roots with O(1) derivatives (elementwise references)
     torch.testing.assert_close(x[:, 0], a.sqrt(), rtol=0, atol=1e-13)
     torch.testing.assert_close(x[:, 1], 1 / a.sqrt(), rtol=0, atol=1e-13)
     assert (norm <= 1e-13).all()
+    # the same function at the same x (same batch, same machine): equal to the bit
     torch.testing.assert_close(norm, torch.linalg.vector_norm(fun(x, torch.arange(4)), dim=-1), rtol=0, atol=0)
     for i in range(4):                                   # one by one: the same iterates
         xi, ni, ki = newton_batched(lambda z, idx: fun(z, idx + i), x0[i:i + 1], tol=1e-13, max_iter=50)
-        torch.testing.assert_close(xi[0], x[i], rtol=0, atol=1e-15)
+        # a 1-sample batch may take other solve kernels: the same iterates up to rounding
+        torch.testing.assert_close(xi[0], x[i], rtol=0, atol=path_tol(x[i], 1.0))
         assert int(ki[0]) == int(iters[i])
 
 
@@ -69,6 +72,7 @@ def test_newton_batched_quadratic_convergence():
     assert float(norm[0]) <= 1e-14 and int(iters[0]) <= 8
     # the root, checked independently: x0 = cos(x1) and sin(cos(x1)) + x1 = 0.3
     x1 = float(x[0, 1])
+    # (the last, quadratic step leaves the residual at rounding, ~1e-16, far below the 1e-14 asked)
     assert math.sin(math.cos(x1)) + x1 == pytest.approx(0.3, abs=1e-14)
     assert float(x[0, 0]) == pytest.approx(math.cos(x1), abs=1e-14)
 
@@ -249,12 +253,13 @@ def test_batched_solve_equals_single_solves():
     for i in range(3):
         one = solve_equilibrium(model, U[i])
         assert one.q.shape == (16,) and one.converged.shape == ()
-        torch.testing.assert_close(batch.q[i], one.q, rtol=0, atol=1e-12)
-        torch.testing.assert_close(batch.lam[i], one.lam, rtol=0, atol=1e-12)
+        # the same iterations on other kernels (one input takes the traced path): rounding apart
+        torch.testing.assert_close(batch.q[i], one.q, rtol=0, atol=path_tol(one.q, 1.0, rel=1e-12))
+        torch.testing.assert_close(batch.lam[i], one.lam, rtol=0, atol=path_tol(one.lam, 1.0, rel=1e-12))
     # two leading dimensions
     two = solve_equilibrium(model, U[:2].reshape(2, 1, 4).expand(2, 2, 4))
     assert two.q.shape == (2, 2, 16)
-    torch.testing.assert_close(two.q[:, 1], batch.q[:2], rtol=0, atol=1e-12)
+    torch.testing.assert_close(two.q[:, 1], batch.q[:2], rtol=0, atol=path_tol(batch.q, 1.0, rel=1e-12))
 
 
 def tensions(u):
@@ -325,7 +330,7 @@ def test_both_residual_parts_must_be_small():
         sol = solve_equilibrium(model, t64(ZERO), q0=arch_guess(model), max_iter=0)
     assert float(sol.e_norm) < 1e-12 and float(sol.E_phys_norm) > 1e-6
     assert not bool(sol.converged) and int(sol.iterations) == 0
-    torch.testing.assert_close(sol.q, arch_guess(model), rtol=0, atol=0)
+    torch.testing.assert_close(sol.q, arch_guess(model), rtol=0, atol=0)      # no iteration: returned as given
 
 
 def test_partial_non_convergence_in_a_batch():
@@ -347,6 +352,7 @@ def test_converged_flag_means_the_residual_is_small():
     R = model.residual(sol.q, U)
     assert float(torch.linalg.vector_norm(R[:, :16], dim=-1).max()) < 1e-11
     assert float(torch.linalg.vector_norm(R[:, 16:], dim=-1).max()) < 1e-11
+    # the same operations on the same batch as the solver's last evaluation: equal to rounding
     torch.testing.assert_close(sol.E_phys_norm, torch.linalg.vector_norm(R[:, :16], dim=-1), rtol=1e-6, atol=1e-15)
 
 
@@ -383,6 +389,8 @@ def test_combined_evaluations_equal_the_model_residuals():
     with torch.no_grad():
         kkt, res = model._kkt_block(q, lam, u), model._residual_block(q, u)
         lam_ls = solvers._least_squares_multipliers(model, q, u)
+        # Exact: the blocks run the model's operations in the same order, eagerly or as a trace of
+        # them (the same ATen kernels in this process), so the values are identical on any CPU.
         for out in (solvers._kkt_with_residual_block(model, q, lam, u),
                     solvers._evaluate(model, "solver-kkt", solvers._kkt_with_residual_block, q, lam, u)):
             torch.testing.assert_close(out, torch.cat([kkt, res[:, :16]], -1), rtol=0, atol=0)
@@ -407,7 +415,7 @@ def test_jacobian_model_matches_exact_jacobians():
     ref = solvers.reference_equilibrium(model)
     assert float((torch.linalg.matrix_norm(ref.jacobian - exact) / torch.linalg.matrix_norm(exact))[1:].min()) > 3 * float(rel[1:].max())
     torch.testing.assert_close(solvers.jacobian_model(model, t64([ZERO])[0:1]),
-                               ref.table[40][None], rtol=0, atol=0)                  # the centre node
+                               ref.table[40][None], rtol=0, atol=0)   # the centre node: weights exactly 1 and 0
 
 
 def test_table_path_reaches_the_exact_newton_solution():
@@ -430,9 +438,12 @@ def test_reported_norms_are_those_at_the_returned_point():
     U = t64(U_TABLE)
     for sol, u in [(solve_equilibrium(model, U), U)] + [(solve_equilibrium(model, U[i]), U[i]) for i in range(2)]:
         R = model.residual(sol.q, u)
-        # equal up to rounding (one input: residual() of a (16,) q takes other matmul kernels)
-        torch.testing.assert_close(sol.E_phys_norm, torch.linalg.vector_norm(R[..., :16], dim=-1), rtol=0, atol=1e-15)
-        torch.testing.assert_close(sol.e_norm, torch.linalg.vector_norm(R[..., 16:], dim=-1), rtol=0, atol=1e-15)
+        # equal up to rounding (one input: residual() of a (16,) q takes other matmul kernels). E_phys
+        # ~1e-14 is what cancels out of forces of |K q| ~ 0.4, so its rounding scales with those
+        # (1.7e-16 seen); a norm left from an earlier iterate would be 1e-13 or more.
+        tol = path_tol(model.K @ sol.q[..., None], 1.0, rel=1e-14)
+        torch.testing.assert_close(sol.E_phys_norm, torch.linalg.vector_norm(R[..., :16], dim=-1), rtol=0, atol=tol)
+        torch.testing.assert_close(sol.e_norm, torch.linalg.vector_norm(R[..., 16:], dim=-1), rtol=0, atol=tol)
         kkt = model.kkt_residual(sol.q, sol.lam, u)
         assert float(torch.linalg.vector_norm(kkt, dim=-1).max()) <= 1e-11
 

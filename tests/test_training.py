@@ -125,13 +125,14 @@ def test_data_loss_is_mean_squared_standardized_error(train28):
                                rtol=1e-13, atol=0)
     # a prediction equal to the labels costs nothing
     q_fit = net.physical(u).detach()
+    # (what is left is the round trip of O(1) standardised values: a few ulps, squared ~1e-31)
     assert float(data_loss(net, u, q_fit).detach()) < 1e-28
 
 
 def test_physics_losses_vanish_at_exact_equilibria(eq):
     model, u, q = eq
     l_phys, l_con = physics_losses(model, FixedPrediction(q), u)
-    assert float(l_phys) < 1e-20 and float(l_con) < 1e-20
+    assert float(l_phys) < 1e-20 and float(l_con) < 1e-20      # the solves' norms are below 1e-10, squared
 
 
 def test_physics_losses_at_perturbed_configurations_match_the_hand_formula(eq):
@@ -293,6 +294,8 @@ def test_normalisation_comes_from_the_training_set(train28):
     model, u, q, _, _ = train28
     labels = add_label_noise(q, 0.5, torch.Generator().manual_seed(0))
     net = train_network(model, u, labels, TrainingConfig(kind="ann", epochs=0)).net
+    # the range's ends map to -1 and 1 exactly (x / x = 1); z = (x - mean) / std amplifies rounding
+    # by |x| / std, so its sample moments are 4e-14..8e-14 off on the MKL / ATen kernels tried
     torch.testing.assert_close(net.scale_inputs(u).min(0).values, -torch.ones(4, dtype=F64), rtol=0, atol=1e-15)
     torch.testing.assert_close(net.scale_inputs(u).max(0).values, torch.ones(4, dtype=F64), rtol=0, atol=1e-15)
     z = net.standardize(labels)                                       # the (noisy) training labels

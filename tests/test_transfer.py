@@ -16,6 +16,7 @@ from ccrlib.transfer import (FineTuneConfig, PretrainConfig, TransferData, Trans
                              effective_gradient_ratios, fine_tune, fine_tuning_weights, load_transfer_model,
                              loss_terms, marker_metrics, paper_weights, pretrain, save_transfer_model,
                              simulation_transfer_data, term_gradient_norms, training_statistics)
+from helpers import EPS, path_tol
 
 LEVELS = (-5.0, -2.5, 0.0, 2.5, 5.0)
 
@@ -55,7 +56,10 @@ def test_simulation_data_is_relative_to_zero_input(model, sim):
     zero = (data.u == 0).all(1)
     assert int(zero.sum()) == 1
     assert float(data.dp[zero].abs().max()) == 0.0 and float(data.dl[zero].abs().max()) == 0.0
-    torch.testing.assert_close(model.markers(data.q).reshape(-1, 24) - ref.markers0, data.dp, rtol=0, atol=1e-15)
+    # dp comes from the dataset's markers, made in another batch (or, from the CCR_DATA cache, on another
+    # CPU): the rounding is that of the 0.6 m positions, not of the 1e-3 m displacements
+    markers = model.markers(data.q).reshape(-1, 24)
+    torch.testing.assert_close(markers - ref.markers0, data.dp, rtol=0, atol=path_tol(markers))
 
 
 class _Oracle(TransferNetwork):
@@ -74,8 +78,14 @@ def test_loss_terms_vanish_at_the_labels(model, sim):
     net.set(net.standardize_dp(data.dp), net.standardize_q(data.q))
     terms = loss_terms(model, net, ref, data.dl, data.dp, data.u, data.q, physics_rows=torch.arange(len(data)))
     assert set(terms) == {"p", "q", "fk", "l", "eq", "con"}
-    for name in ("p", "q", "fk", "l"):
+    # What is left is rounding: for p and q the round trip of O(1) standardised values; for fk and l
+    # that of the markers (< 1 m) and tendon lengths (0.4 m) recomputed here, over the smallest
+    # spread of their labels (dl: 6e-6 m), squared
+    for name in ("p", "q"):
         assert float(terms[name]) < 1e-24, name
+    small = float(min(net.dp_std.min(), net.dl_std.min()))
+    for name in ("fk", "l"):
+        assert float(terms[name]) < (16 * EPS / small) ** 2, name
     assert float(terms["eq"]) < 1e-18 and float(terms["con"]) < 1e-18    # the labels are equilibria
     # and they respond to a wrong prediction
     net.set(net.standardize_dp(data.dp) + 0.1, net.standardize_q(data.q) + 0.01)
