@@ -17,6 +17,7 @@ profile = None  # "full" or "smoke"; None -> $CCR_PROFILE, else "full"
 # %%
 
 import math
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -164,7 +165,7 @@ warm_up, timed = P.pinn_timing
 fast = folded_network(net)                 # torch, for the batched throughput below
 predictor = fast_predictor(net)            # one input at a time: compiled C where it builds
 numpy_predictor = fast_predictor(net, "numpy")
-print(f"forward pass: {predictor.backend_status}")
+print(f"forward pass: {predictor.backend_status.replace(str(Path.home()), '~')}")   # no home path in the output
 
 
 def per_input_median(fn, inputs, warmup, repeats):

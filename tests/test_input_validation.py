@@ -20,6 +20,7 @@ from ccrlib import arch_guess, make_platform, solve_equilibrium
 from ccrlib.chain import MARKER_NAMES, ClosedChainModel
 from ccrlib.platform import PlatformParameters
 from ccrlib.solvers import solve_lm_baseline
+from helpers import path_tol
 from helpers import F64, platform, t64
 
 N, NC = 16, 12
@@ -224,7 +225,8 @@ def test_actuation_force_has_the_batch_shape_of_q_and_u(model):
     tau = model.actuation_force(q, u)
     assert tau.shape == (3, N)
     for i in range(3):
-        torch.testing.assert_close(tau[i], model.actuation_force(q[i], u), rtol=0, atol=0)
+        one = model.actuation_force(q[i], u)        # another matmul shape: last bits may differ by kernel
+        torch.testing.assert_close(tau[i], one, rtol=0, atol=path_tol(one, 1.0))
     tau[0, 0] = 123.0                                              # rows are not views of one another
     assert float(tau[1, 0]) != 123.0
 
@@ -307,6 +309,7 @@ def test_lm_accepts_one_q0_per_input(model, neighbours):
     lm = solve_lm_baseline(model, U, q0=Q)
     assert lm.q.shape == (2, N) and lm.accepted.tolist() == [True, True]
     for k in range(2):
+        # exact: the baseline solves one input at a time, so both runs are the same operations
         one = solve_lm_baseline(model, U[k], q0=Q[k])
         torch.testing.assert_close(lm.q[k], one.q[0], rtol=0, atol=0)
         assert int(lm.nfev[k]) == int(one.nfev[0])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import stat
 import subprocess
@@ -494,6 +495,23 @@ def test_committed_manifest_describes_every_notebook() -> None:
     absolute = [s for s in _strings(man) if s.startswith(("/", "~")) or ":\\" in s]
     assert not absolute, absolute
     assert str(paths.ROOT) not in text
+    assert not any(e["code_version"].endswith("-dirty") for e in man["notebooks"]), "a result from a dirty tree"
+
+
+# A path that starts at a machine's root folder (POSIX) or a drive (Windows), inside text.
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.~/-])(/(root|home|work|tmp|Users|var|opt|mnt|scratch|private)/|[A-Z]:\\\\)")
+
+
+def test_committed_results_hold_no_absolute_machine_path() -> None:
+    """Every committed text file of results/ (executed notebooks, tables, manifest) is free of
+    absolute paths of the machine that made it: they say nothing to a reader of another clone."""
+    offenders = []
+    for f in sorted((paths.ROOT / "results").rglob("*")):
+        if f.is_file() and f.suffix in (".ipynb", ".json", ".csv", ".md", ".tex"):
+            text = f.read_text(encoding="utf-8", errors="replace")
+            offenders += [f"{f.relative_to(paths.ROOT)}: ...{text[max(0, m.start() - 40):m.end() + 40]!r}..."
+                          for m in _ABSOLUTE_PATH.finditer(text)]
+    assert not offenders, offenders[:5]
 
 
 # --------------------------------------------------------------------------------------
