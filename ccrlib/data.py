@@ -80,17 +80,26 @@ class DatasetConfig:
 _PAPER_LEVELS = tuple(float(v) for v in range(-5, 6))
 
 
+def _model_overrides(model: dict) -> tuple:
+    """The platform overrides as the parameters store them (checked, plain int / float / tuple),
+    sorted: the same model gives the same digest whatever numeric types it was given in."""
+    from .platform import PlatformParameters
+
+    params = PlatformParameters(**model)
+    return tuple(sorted((k, getattr(params, k)) for k in model))
+
+
 def simulation_config(levels=_PAPER_LEVELS, **model) -> DatasetConfig:
     """The simulation study's grid: u_k on ``levels`` independently; the paper's 11^4 = 14 641 inputs."""
     name = "sim11x4" if tuple(levels) == _PAPER_LEVELS else f"sim{len(levels)}x4"
-    return DatasetConfig(name, levels=tuple(float(v) for v in levels), model=tuple(sorted(model.items())))
+    return DatasetConfig(name, levels=tuple(float(v) for v in levels), model=_model_overrides(model))
 
 
 def experimental_config(levels=_PAPER_LEVELS, **model) -> DatasetConfig:
     """The experimental section's pretraining grid: u1..u3 on ``levels``, u4 = 0; the paper's 1331."""
     name = "exp11x3" if tuple(levels) == _PAPER_LEVELS else f"exp{len(levels)}x3"
     return DatasetConfig(name, levels=tuple(float(v) for v in levels), actuated=(0, 1, 2),
-                         model=tuple(sorted(model.items())))
+                         model=_model_overrides(model))
 
 
 def input_grid(levels, actuated=(0, 1, 2, 3)) -> torch.Tensor:
@@ -165,11 +174,8 @@ def generate_dataset(config: DatasetConfig, progress: bool = True) -> Dataset:
 
 def save_dataset(ds: Dataset) -> Path:
     """Write ``ds`` atomically to its cache path; an interrupted write leaves no file behind."""
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, meta=np.array(json.dumps(ds.meta)), **ds.arrays)
-
-    return paths.atomic_write(ds.config.path(), write)
+    return paths.atomic_write(ds.config.path(),
+                              lambda fh: np.savez(fh, meta=np.array(json.dumps(ds.meta)), **ds.arrays))
 
 
 def load_dataset(config: DatasetConfig, path: Path | None = None) -> Dataset:

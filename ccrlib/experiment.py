@@ -205,7 +205,7 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
     first_of: dict[tuple[str, int], int] = {}
     for r, row in enumerate(rows[1:]):
         line = first_line + 1 + r
-        if not "".join(row).strip():
+        if not body[r + 1].strip():
             _fail(line, None, "a blank line among the measurements (only blank lines at the end are allowed)", src)
         if len(row) != len(header):
             sep = next((f" (the line seems to use {name} as separator; expected ',')" for c, name in

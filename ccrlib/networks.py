@@ -376,7 +376,7 @@ def save_blob(blob: dict, path) -> Path:
         raise ModelFileError(f"{path}: not saved: non-finite (NaN or infinite) values in {bad}; "
                              "the training that produced them has diverged")
     blob = {**blob, _CHECKSUM_KEY: weights_checksum(sd)}
-    return atomic_write(path, lambda tmp: torch.save(blob, tmp))
+    return atomic_write(path, lambda fh: torch.save(blob, fh))
 
 
 def load_blob(path, fmt: str) -> dict:

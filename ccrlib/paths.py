@@ -29,6 +29,7 @@ import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
 ROOT: Path = Path(__file__).resolve().parents[1]
 NOTEBOOKS: Path = ROOT / "notebooks"
@@ -84,12 +85,14 @@ def _host() -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in socket.gethostname()) or "host"
 
 
-def atomic_write(path, content: "str | bytes | Callable[[Path], object]") -> Path:
+def atomic_write(path, content: "str | bytes | Callable[[BinaryIO], object]") -> Path:
     """Write ``path`` atomically, with the usual permissions; return ``path`` as a Path.
 
     ``content`` is the file's text (``str``, written as UTF-8), its bytes, or a callable that is
-    given the temporary file's path and writes the file there (``torch.save(obj, tmp)``,
-    ``open(tmp, "wb")``, ...). The data go to ``<name>.<host>.<pid>.<random>.partial`` in the same
+    given the temporary file open for binary writing and writes the file into it
+    (``lambda fh: torch.save(obj, fh)``, ``lambda fh: np.savez(fh, ...)``). A file object rather
+    than a path, because writers given a path may write elsewhere (``np.savez`` appends ``.npz``)
+    or record the temporary name in the file (``torch.save`` names its archive after it). The data go to ``<name>.<host>.<pid>.<random>.partial`` in the same
     folder, are flushed to disk, and then replace ``path`` in one ``os.replace``: a reader sees the
     old file or the new one, never a part. Two processes writing the same file at once both
     succeed; the last rename wins. On any exception (Ctrl-C included) the partial file is removed
@@ -113,16 +116,18 @@ def atomic_write(path, content: "str | bytes | Callable[[Path], object]") -> Pat
         if callable(content):
             os.close(fd)
             fd = -1
-            content(tmp)
-            fd = os.open(tmp, os.O_RDONLY | getattr(os, "O_BINARY", 0))
+            with open(tmp, "wb") as fh:            # the file exists: its mode stays
+                content(fh)
+                fh.flush()
+                os.fsync(fh.fileno())              # on disk before the rename makes it the file
         else:
             data = content.encode("utf-8") if isinstance(content, str) else bytes(content)
             view = memoryview(data)
             while view:
                 view = view[os.write(fd, view):]
-        os.fsync(fd)                # the data are on disk before the rename makes them the file
-        os.close(fd)
-        fd = -1
+            os.fsync(fd)
+            os.close(fd)
+            fd = -1
         os.replace(tmp, path)
     except BaseException:
         if fd >= 0:
@@ -138,6 +143,8 @@ def _pid_alive(pid: int) -> bool | None:
         return None         # os.kill(pid, 0) would terminate the process on Windows
     try:
         os.kill(pid, 0)
+    except (OverflowError, ValueError):
+        return False        # no process can have this id (a file name that only looks like ours)
     except ProcessLookupError:
         return False
     except PermissionError:

@@ -74,6 +74,10 @@ class PlatformParameters:
                     raise ValueError(f"{f.name} must be positive, got {v!r}{_POSITIVE_FIELDS[f.name]}")
             elif not v >= 0:
                 raise ValueError(f"{f.name} must be non-negative, got {v!r}")
+            # Plain int / float, whatever numeric type was given (numpy's included): the parameters
+            # key dataset caches through their JSON form, where np.int64(1) would be "1", not 1.
+            if f.name != "torsion":
+                object.__setattr__(self, f.name, int(v) if f.name in _INTEGER_FIELDS else float(v))
         if self.zanna_order not in (2, 4):
             raise ValueError(f"zanna_order must be 2 or 4, got {self.zanna_order}")
         self._check_marker_stations()

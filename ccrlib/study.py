@@ -42,8 +42,8 @@ notebook of the results folder, one self-contained entry each: name, source, exe
 jupytext versions and platform, status, start time, wall time, the files written under the
 results root (found by comparing modification times before and after) and, on failure, the cell
 that failed. With ``--only`` the entries of notebooks that were not run are kept from the
-previous manifest (:func:`merge_entries`); a notebook of the notebooks folder that has never
-run gets an entry with status ``not run``. ``last_run`` describes the last invocation only
+previous manifest (:func:`merge_entries` merges entry sets the same way); a notebook of the
+folder that has never run gets an entry with status ``not run``. ``last_run`` describes the last invocation only
 (its status, profile, code version, start, total wall time, the notebooks it ran).
 
 Entry statuses: ``ok``, ``failed``, ``interrupted`` (Ctrl-C), ``running`` (while it runs),

@@ -463,7 +463,9 @@ def fine_tune(model, ref: Reference, pretrained: TransferNetwork, train: Transfe
     with torch.no_grad():
         q_ref_all = frozen(frozen.standardize_dl(train.dl))[1]
     weights = fine_tuning_weights(pretrained, config.weights)
-    net.meta = dict(pretrained.meta, fine_tuning=asdict(config), data=train.label, weights=weights)
+    # meta["weights"] stays the pretraining's, so that fine-tuning this network again with
+    # weights="pretraining" means the same thing; the weights used here are recorded beside it.
+    net.meta = dict(pretrained.meta, fine_tuning=asdict(config), data=train.label, fine_tuning_weights=weights)
     opt = torch.optim.AdamW(net.parameters(), lr=config.stages[0][1], weight_decay=config.weight_decay)
     history = {"epoch_lr": [], "loss": [], "validation_rmse_mm": []}
     best = (math.inf, None, -1)             # selection among the fine-tuning epochs (Sec. V-D)

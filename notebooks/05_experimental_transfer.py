@@ -172,10 +172,12 @@ train = exp_parts["train"]
 with torch.no_grad():
     q_ref_train = net_sim(net_sim.standardize_dl(train.dl))[1]
 ratio_table = pd.DataFrame({"term": TERMS})
+# The rule's weights were balanced at the end of the supervised pretraining stage, on simulated data:
+ratio_table["g_i at calibration (simulation)"] = [net_sim.meta["grad_norms"][t] for t in TERMS]
 for label, which in (("paper's weights", "pretraining"), ("our gradient-norm weights", "calibrated")):
     ratios = effective_gradient_ratios(model, net_sim, ref, train, fine_tuning_weights(net_sim, which),
                                        P.finetune_alpha, q_ref=q_ref_train)
-    ratio_table["gradient norm g_i"] = [ratios[t]["grad_norm"] for t in TERMS]
+    ratio_table["g_i at the start of fine-tuning"] = [ratios[t]["grad_norm"] for t in TERMS]
     ratio_table[f"{label}: weight"] = [ratios[t]["weight"] for t in TERMS]
     ratio_table[f"{label}: effective ratio"] = [ratios[t]["effective_ratio"] for t in TERMS]
 write_table(ratio_table, "05_finetuning_gradient_ratios", float_format="{:.3g}")
@@ -271,18 +273,19 @@ comparison
 # %% [markdown]
 # **Which weighting is better, and why.** On the synthetic proxy (full run, five seeds) the
 # fine-tuning with our gradient-norm weights has the lowest test RMSE, below the control in every
-# seed, by about 0.7 µm; the paper's weights gain about 0.2 µm on the control, within about one
-# standard deviation of the paired differences. The ratio table says why: carried into this model,
-# the paper's weights leave the equilibrium and closure terms at about 1e-10 of the marker term's
-# pull, so whatever the paper's weights add comes from the kinematic and tendon-length terms
-# (about 1e-4 to 1e-3); the rule's own numbers lift the equilibrium and closure terms by seven to
-# eight orders of magnitude, to about 1e-3. Even so every physics term stays below a percent of the
-# marker term at the start of fine-tuning, because the weights were balanced at the end of the
-# supervised pretraining, where the marker term's gradient was small, and at the start of
-# fine-tuning the measured markers are far from the pretrained prediction, so the marker gradient is
-# large. Either way the gains are a micrometre against an RMSE of about 89 µm that sits at the
-# proxy's noise floor: the fine-tuned network is limited by the noise, not by the physics terms, and
-# on this proxy the choice of weights does not matter in practice.
+# seed, by about 0.7 µm; the paper's weights are below the control in every seed too, but by about
+# 0.2 µm, a quarter as much. The ratio table says why: carried into this model, the paper's
+# weights leave the equilibrium and closure terms at about 1e-10 of the marker term's pull, so
+# what the paper's weights add comes from the kinematic and tendon-length terms (about 1e-4 to
+# 1e-3); the rule's own numbers lift the equilibrium and closure terms by six to eight orders of
+# magnitude, to about 1e-3. Even so every physics term stays below a percent of the marker term
+# at the start of fine-tuning: the weights were balanced at the end of the supervised pretraining,
+# where the marker term's gradient was small (the table's first column), while at the start of
+# fine-tuning the measured markers are far from the pretrained prediction and the marker term's
+# gradient is some thirty times larger. Either way the gains are under a micrometre against an
+# RMSE of about 89 µm that sits at the proxy's noise floor: the fine-tuned network is limited by
+# the noise, not by the physics terms, and on this proxy the choice of weights does not matter in
+# practice.
 
 # %% [markdown]
 # ## Fig. 4: marker RMSE per marker

@@ -577,7 +577,8 @@ def test_open_rod_gravity_is_minus_gradient_of_potential():
         return -(w * (p @ rod.gravity)).sum()
 
     F_g = rod.residual(q) + q @ rod.K                                             # residual = F_g - K q
-    torch.testing.assert_close(F_g, -torch.func.grad(V)(q), rtol=1e-12, atol=1e-15)
+    ref = -torch.func.grad(V)(q)                  # autograd of V against the closed form: two formulas
+    torch.testing.assert_close(F_g, ref, rtol=1e-12, atol=path_tol(ref, q @ rod.K))
 
 
 def test_open_rod_tip_force_is_gradient_of_its_work():
@@ -586,7 +587,8 @@ def test_open_rod_tip_force_is_gradient_of_its_work():
     f = t64([0.3, -0.7, 0.2])
     dF = rod.residual(q, tip_force=f) - rod.residual(q)
     work = lambda x: rod.poses(x)[-1, :3, 3] @ f
-    torch.testing.assert_close(dF, torch.func.grad(work)(q), rtol=1e-12, atol=1e-15)
+    ref = torch.func.grad(work)(q)                # a difference of two residuals: its terms' size rounds
+    torch.testing.assert_close(dF, ref, rtol=1e-12, atol=path_tol(ref, rod.residual(q)))
 
 
 def test_open_rod_tendon_force_is_minus_tension_times_dl_dq():
@@ -595,4 +597,5 @@ def test_open_rod_tendon_force_is_minus_tension_times_dl_dq():
     T = t64([2.0, 3.5])
     dF = rod.residual(q, tensions=T) - rod.residual(q)
     length = lambda x: rod.stack.tendon_geometry(x[None, None, :], rod.offsets)[0][0, 0]
-    torch.testing.assert_close(dF, -(T @ torch.autograd.functional.jacobian(length, q)), rtol=1e-12, atol=1e-15)
+    ref = -(T @ torch.autograd.functional.jacobian(length, q))
+    torch.testing.assert_close(dF, ref, rtol=1e-12, atol=path_tol(ref, rod.residual(q)))

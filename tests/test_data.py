@@ -142,8 +142,10 @@ def _check_dataset(ds, config, model):
     np.testing.assert_allclose(a["e_norm"], torch.linalg.vector_norm(R[:, N:], dim=-1).numpy(), rtol=1e-9, atol=1e-15)
     # markers and tendon lengths are those of the model at the stored q
     q = torch.from_numpy(a["q"])
-    np.testing.assert_allclose(a["markers"], model.markers(q).numpy(), rtol=0, atol=1e-15)
-    np.testing.assert_allclose(a["tendon_lengths"], model.tendon_lengths(q).numpy(), rtol=0, atol=1e-15)
+    # (recomputed in another batch than the generation's: relative to their size, not bitwise)
+    markers, lengths = model.markers(q).numpy(), model.tendon_lengths(q).numpy()
+    np.testing.assert_allclose(a["markers"], markers, rtol=0, atol=1e-13 * max(1.0, np.abs(markers).max()))
+    np.testing.assert_allclose(a["tendon_lengths"], lengths, rtol=0, atol=1e-13 * max(1.0, np.abs(lengths).max()))
     # and the multipliers close the KKT equations
     kkt = model.kkt_residual(q, torch.from_numpy(a["lam"]), u)
     assert float(torch.linalg.vector_norm(kkt, dim=-1).max()) < 1e-10

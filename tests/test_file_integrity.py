@@ -41,7 +41,7 @@ def _mode(p: Path) -> int:
 def test_atomic_write_gives_umask_permissions(tmp_path, umask_022, content):
     target = tmp_path / "sub" / "file.bin"
     if content == "callable":
-        atomic_write(target, lambda tmp: Path(tmp).write_bytes(b"by a writer"))
+        atomic_write(target, lambda fh: fh.write(b"by a writer"))
         expected = b"by a writer"
     else:
         atomic_write(target, content)
@@ -64,8 +64,8 @@ def test_atomic_write_failure_keeps_the_old_file(tmp_path):
     target = tmp_path / "f.txt"
     atomic_write(target, "old")
 
-    def half_then_crash(tmp):
-        Path(tmp).write_text("half")
+    def half_then_crash(fh):
+        fh.write(b"half")
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
@@ -77,9 +77,9 @@ def test_atomic_write_failure_keeps_the_old_file(tmp_path):
 def test_partial_file_name_carries_host_and_pid(tmp_path):
     seen = []
 
-    def writer(tmp):
-        seen.append(Path(tmp).name)
-        Path(tmp).write_text("x")
+    def writer(fh):
+        seen.append(Path(fh.name).name)
+        fh.write(b"x")
 
     atomic_write(tmp_path / "f.npz", writer)
     host, pid, token = seen[0][len("f.npz."):-len(".partial")].split(".")
@@ -447,3 +447,35 @@ def test_fast_predictor_says_what_it_takes(tmp_path):
         with pytest.raises(TypeError, match="takes a ccrlib.networks.ShapeNetwork") as err:
             fast_predictor(wrong, backend="numpy")
         assert "load_model(path)" in str(err.value) and words in str(err.value)
+
+
+def test_model_files_are_reproducible_and_name_no_temporary_file(tmp_path):
+    """The same network saved twice gives the same bytes, in another folder too: the archive's
+    records are not named after the temporary file (host, PID), as torch.save(obj, path) names them."""
+    import zipfile
+
+    from ccrlib.networks import save_model
+
+    net = _shape_net()
+    a = save_model(net, tmp_path / "a" / "pinn.pt").read_bytes()
+    b = save_model(net, tmp_path / "b" / "pinn.pt").read_bytes()
+    assert a == b
+    names = zipfile.ZipFile(tmp_path / "a" / "pinn.pt").namelist()
+    assert not any(paths.PARTIAL_SUFFIX in n or str(os.getpid()) in n for n in names), names
+
+
+def test_atomic_write_hands_the_writer_a_file_not_a_path(tmp_path):
+    """A writer that appends a suffix to a path (np.savez does) cannot leave an empty file behind."""
+    import numpy as np
+
+    target = tmp_path / "x.npz"
+    atomic_write(target, lambda fh: np.savez(fh, a=np.arange(3)))
+    assert np.load(target)["a"].tolist() == [0, 1, 2]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.npz"]
+
+
+def test_partial_with_an_impossible_pid_is_removed_not_a_crash(tmp_path):
+    target = tmp_path / "d.npz"
+    odd = tmp_path / f"d.npz.{paths._host()}.{'9' * 40}.abcd.partial"
+    odd.write_bytes(b"")
+    assert remove_stale_partials(target) == [odd] and not odd.exists()

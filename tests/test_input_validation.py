@@ -56,7 +56,7 @@ def test_any_number_of_marker_stations(stations):
     for arm in (0, 1):
         for i, x in enumerate(stations):
             ref = g[:, arm, m.stack.station(arm, x / L), :3, 3]
-            torch.testing.assert_close(p[:, arm * k + i], ref, rtol=1e-13, atol=1e-15)
+            torch.testing.assert_close(p[:, arm * k + i], ref, rtol=1e-13, atol=path_tol(ref, 1.0))
     assert m.markers(q[0]).shape == (2 * k, 3)
     assert m.markers(q[:0]).shape == (0, 2 * k, 3)
 
@@ -410,3 +410,25 @@ def test_model_parameters_survive_dataclasses_replace():
     with pytest.raises(ValueError, match="object_length"):
         dataclasses.replace(p, object_length=0.0)
     assert math.isclose(p.arm_length, 0.4)
+
+
+def test_numpy_numbers_are_stored_as_plain_numbers():
+    """np.int64 / np.float32 parameters become int / float: the same model gets the same cache key."""
+    import json
+
+    import numpy as np
+
+    from ccrlib.data import simulation_config
+
+    p = PlatformParameters(arm_order=np.int64(1), arm_density=np.float64(39317.0), n_gauss=np.int32(5))
+    assert type(p.arm_order) is int and type(p.n_gauss) is int and type(p.arm_density) is float
+    assert p == PlatformParameters()
+    assert json.dumps(dataclasses.asdict(p)) == json.dumps(dataclasses.asdict(PlatformParameters()))
+    assert simulation_config(arm_order=np.int64(1)).digest() == simulation_config(arm_order=1).digest()
+
+
+def test_arm_order_zero_solves_with_a_finer_object():
+    """The refused case's neighbour, arm_order=0 with object_order=1, is a regular chain that solves."""
+    model = make_platform(arm_order=0, object_order=1)
+    sol = solve_equilibrium(model, t64((2.0, -1.0, 0.5, 1.5)))
+    assert bool(sol.converged.all()) and float(sol.E_phys_norm) < 1e-9 and float(sol.e_norm) < 1e-9

@@ -311,8 +311,7 @@ def test_save_is_atomic_when_writing_fails(tmp_path, monkeypatch):
     real_save = torch.save
 
     def failing_save(obj, f, *args, **kwargs):
-        with open(f, "wb") as fh:                                   # half a file, then a crash
-            fh.write(b"PK\x03\x04 partial")
+        f.write(b"PK\x03\x04 partial")                              # half a file, then a crash
         raise OSError("disk full (simulated)")
 
     monkeypatch.setattr(torch, "save", failing_save)

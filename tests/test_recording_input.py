@@ -111,6 +111,17 @@ def test_a_blank_line_between_measurements_is_named(tmp_path, nominal_recording)
         load_recording(tmp_path / "r.csv", LEVELS)
 
 
+def test_a_row_of_empty_fields_is_not_called_a_blank_line(tmp_path, nominal_recording):
+    path, _ = nominal_recording
+    lines = path.read_text().splitlines()
+    head = next(i for i, ln in enumerate(lines) if not ln.startswith("#"))
+    lines.insert(head + 3, "," * (lines[head].count(",")))
+    (tmp_path / "r.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(RecordingError, match=f"line {head + 4}") as err:
+        load_recording(tmp_path / "r.csv", LEVELS)
+    assert "blank line" not in str(err.value) and "input_id" in str(err.value)
+
+
 @pytest.mark.parametrize("sep, name", [(";", "';'"), ("\t", "a tab")])
 def test_other_separators_get_a_hint(tmp_path, nominal_recording, sep, name):
     path, _ = nominal_recording

@@ -398,7 +398,8 @@ def test_combined_evaluations_equal_the_model_residuals():
                     solvers._evaluate(model, "solver-multipliers", solvers._multiplier_block, q, u)):
             torch.testing.assert_close(out[:, 44:], lam_ls, rtol=0, atol=0)
             torch.testing.assert_close(out[:, 16:44], torch.cat([res[:, 16:], res[:, :16]], -1), rtol=0, atol=0)
-            torch.testing.assert_close(out[:, :28], model._kkt_block(q, lam_ls, u), rtol=0, atol=1e-15)
+            ref = model._kkt_block(q, lam_ls, u)      # the same operations in another block: to rounding
+            torch.testing.assert_close(out[:, :28], ref, rtol=0, atol=path_tol(ref, 1.0))
 
 
 def test_jacobian_model_matches_exact_jacobians():

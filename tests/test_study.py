@@ -392,9 +392,9 @@ def test_ctrl_c_records_interrupted_and_exits_130(tmp_path: Path) -> None:
             proc.wait()
     assert proc.returncode == 130, log
     assert time.monotonic() - t_int < 60
-    # The runner's own last word, not a traceback (the kernel, shut down mid-cell, may log its own).
-    assert log.strip().splitlines()[-1].startswith("study: interrupted"), log
-    assert "KeyboardInterrupt" not in log, log
+    # The runner's own word. The kernel, shut down mid-cell, may log a traceback of its own into
+    # the same stream, before or after it (its process writes there too), so only this is checked.
+    assert any(line.startswith("study: interrupted") for line in log.splitlines()), log
     m = json.loads((out / "manifest.json").read_text())
     assert m["status"] == "interrupted" and m["last_run"]["status"] == "interrupted"
     statuses = {e["name"]: e["status"] for e in m["notebooks"]}

@@ -232,6 +232,12 @@ def test_effective_gradient_ratios(model, sim):
     w = {"p": 2.0, "q": 0.5, "fk": 3.0, "l": 0.25, "eq": 1e4, "con": 7.0}
     r = effective_gradient_ratios(model, net, ref, train, w, alpha_phys=0.05, n_physics=8)
     g = term_gradient_norms(model, net, ref, train, n_physics=8)
+    # g_p by hand: the marker term over all samples, differentiated on its own
+    net.zero_grad()
+    loss_terms(model, net, ref, train.dl, train.dp)["p"].backward()
+    g_p = float(torch.sqrt(sum((p.grad ** 2).sum() for p in net.parameters() if p.grad is not None)))
+    net.zero_grad()
+    assert abs(g["p"] - g_p) <= 1e-12 * g_p
     assert set(r) == set(w) and r["p"]["effective_ratio"] == 1.0
     for k in w:
         scale = 0.05 if k in ("fk", "l", "eq", "con") else 1.0
@@ -257,7 +263,8 @@ def test_fine_tuning_weights_choice(model, sim):
     exp = TransferData(parts["train"].dl, parts["train"].dp + 1e-4, parts["train"].u, None, "test")
     val = TransferData(parts["validation"].dl, parts["validation"].dp + 1e-4, parts["validation"].u, None, "test")
     res = fine_tune(model, ref, pre, exp, val, FineTuneConfig(stages=((1, 5e-5),), batch_size=32, weights="calibrated"))
-    assert res.weights == pre.meta["calibrated_weights"] and res.net.meta["weights"] == res.weights
+    assert res.weights == pre.meta["calibrated_weights"] and res.net.meta["fine_tuning_weights"] == res.weights
+    assert res.net.meta["weights"] == pre.meta["weights"]          # still the pretraining's
     with pytest.raises(ValueError, match="weights"):
         FineTuneConfig(weights="ours")
     bare = TransferNetwork(training_statistics(parts["train"]), meta={"weights": paper_weights()})
