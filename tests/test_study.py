@@ -113,13 +113,18 @@ def test_success_writes_notebook_manifest_and_outputs(tmp_path: Path, monkeypatc
     assert os.environ["CCR_RESULTS"] == str(results)
 
 
-def test_failure_names_notebook_and_cell(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """A notebook raising in its 2nd code cell: failed manifest, later notebooks skipped, exit 1."""
+def _good_bad_after(tmp_path: Path) -> tuple[Path, Path]:
+    """Notebooks 01_good, 02_bad (raises in its 2nd code cell), 03_after; and the results folder."""
     nb_dir = tmp_path / "notebooks"
     _write(nb_dir, "01_good.py", GOOD)
     _write(nb_dir, "02_bad.py", BAD)
     _write(nb_dir, "03_after.py", GOOD)
-    out = tmp_path / "out"
+    return nb_dir, tmp_path / "out"
+
+
+def test_failure_names_notebook_and_cell(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A notebook raising in its 2nd code cell: failed manifest, later notebooks skipped, exit 1."""
+    nb_dir, out = _good_bad_after(tmp_path)
 
     manifest = study.run_study(profile="smoke", out=out, notebooks_dir=nb_dir)
 
@@ -152,11 +157,7 @@ def test_failure_names_notebook_and_cell(tmp_path: Path, capsys: pytest.CaptureF
 
 def test_top_status_sums_up_every_entry(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """After --only 01 following a failed 02 the folder is still "failed"; "ok" only once all are."""
-    nb_dir = tmp_path / "notebooks"
-    _write(nb_dir, "01_good.py", GOOD)
-    _write(nb_dir, "02_bad.py", BAD)
-    _write(nb_dir, "03_after.py", GOOD)
-    out = tmp_path / "out"
+    nb_dir, out = _good_bad_after(tmp_path)
     args = ["--profile", "smoke", "--out", str(out), "--notebooks", str(nb_dir)]
     assert study.main(args) == 1
 
