@@ -34,9 +34,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ccrlib import load_model, make_platform                     # noqa: E402
-from ccrlib import solvers as new                                # noqa: E402
-from ccrlib.data import benchmark_inputs                         # noqa: E402
+from ccrlib import load_model, make_platform  # noqa: E402
+from ccrlib import solvers as new  # noqa: E402
+from ccrlib.data import benchmark_inputs  # noqa: E402
 
 
 def load_old(rev: str):

@@ -43,7 +43,7 @@ from pathlib import Path
 import pandas as pd
 
 from . import paths
-from .paper import paper_table, paper_values
+from .paper import paper_table
 
 __all__ = [
     "NOTEBOOKS",
@@ -436,7 +436,8 @@ def _table3_reading(picked: dict, paper: pd.DataFrame) -> str:
     ours_speedup = solver["median_time_ms"] / pinn["median_time_ms"]
     paper_speedup = paper.loc["Nonlinear solver", "median_time_ms"] / paper.loc["Direct PINN", "median_time_ms"]
     solver_better = solver["rel_l2_pct"] < pinn["rel_l2_pct"]
-    order = "the same trade-off as the paper" if solver_better and ours_speedup > 1 else "a different trade-off from the paper's"
+    same = solver_better and ours_speedup > 1
+    order = "the same trade-off as the paper" if same else "a different trade-off from the paper's"
     return (
         f"**Reading.** {order[0].upper() + order[1:]}: the solver is the accurate one (rel. error "
         f"{_g(solver['rel_l2_pct'], 3)} % vs the PINN's {_g(pinn['rel_l2_pct'], 3)} %), the PINN the fast one, "
@@ -552,7 +553,8 @@ def _figures_section(results: Path, stage_figures: Path | None) -> str:
             rows.append([f"Fig. {fig['number']}", fig["shows"], "not in these results", f"{fig['relation']}; "
                          f"{nb} has not written it yet"])
             continue
-        rows.append([f"Fig. {fig['number']}", fig["shows"], f"{{ref}}`{hit.stem} <fig-paper-{fig['number']}>`", fig["relation"]])
+        ref = f"{{ref}}`{hit.stem} <fig-paper-{fig['number']}>`"
+        rows.append([f"Fig. {fig['number']}", fig["shows"], ref, fig["relation"]])
         shown.append((fig, hit))
     out.append(
         _table_block(
@@ -565,7 +567,8 @@ def _figures_section(results: Path, stage_figures: Path | None) -> str:
         if stage_figures is not None:
             stage_figures.mkdir(parents=True, exist_ok=True)
             shutil.copy2(hit, stage_figures / hit.name)
-        synthetic = " Synthetic hardware proxy, not measurements." if fig["notebook"] == "05_experimental_transfer" else ""
+        proxy = fig["notebook"] == "05_experimental_transfer"
+        synthetic = " Synthetic hardware proxy, not measurements." if proxy else ""
         out.append(
             f"```{{figure}} figures/{hit.name}\n:name: fig-paper-{fig['number']}\n:width: 100%\n\n"
             f"Ours (`{hit.stem}`, notebook {fig['notebook'][:2]}), the counterpart of the paper's "

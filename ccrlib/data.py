@@ -22,7 +22,8 @@ import torch
 
 from . import paths
 
-__all__ = ["DatasetConfig", "Dataset", "input_grid", "simulation_config", "experimental_config", "split_indices", "benchmark_inputs",
+__all__ = ["DatasetConfig", "Dataset", "input_grid", "simulation_config", "experimental_config", "split_indices",
+           "benchmark_inputs",
            "load_or_generate", "generate_dataset", "load_dataset", "code_version", "DatasetError"]
 
 ACCEPT_TOL = 1e-5            # the paper's acceptance threshold on ||E_phys|| and ||e|| (Sec. IV-A)

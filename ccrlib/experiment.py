@@ -238,7 +238,8 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
         index[r], repeat[r] = int(iid[1:]), int(rep)
         u_row = values[r, :4]
         if not np.allclose(u_row, grid[index[r]], atol=1e-9):
-            _fail(line, "u1_N", f"commanded inputs {u_row.tolist()} do not match {iid} = {grid[index[r]].tolist()}", src)
+            _fail(line, "u1_N", f"commanded inputs {u_row.tolist()} do not match {iid} = {grid[index[r]].tolist()}",
+                  src)
     if n_rows == 0:
         _fail(first_line, None, "no measurements after the header", src)
     u = grid[index]                       # the commanded inputs, exactly (checked against the file above)
@@ -475,7 +476,8 @@ class HardwareProxy:
              "proxy": f"{1e3 * self.base_separation:g}"},
             {"kind": "actuation", "quantity": "tendon series compliance [um/N]", "nominal": "0",
              "proxy": f"{1e6 * self.tendon_compliance:g}"},
-            {"kind": "actuation", "quantity": "friction deadband [N]", "nominal": "0", "proxy": f"{self.friction_deadband:g}"},
+            {"kind": "actuation", "quantity": "friction deadband [N]", "nominal": "0",
+             "proxy": f"{self.friction_deadband:g}"},
             {"kind": "actuation", "quantity": "stroke repeatability [um]", "nominal": "0",
              "proxy": f"{1e6 * self.stroke_repeatability:g}"},
             {"kind": "measurement", "quantity": "marker offset from the axis [mm]", "nominal": "0",
@@ -658,7 +660,8 @@ def proxy_path(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS) -> Path:
     return paths.data_dir() / f"proxy{len(levels)}x3-{proxy.digest(nominal, levels)}.csv"
 
 
-def load_or_record_proxy(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS, progress: bool = False) -> tuple[Recording, bool]:
+def load_or_record_proxy(proxy: HardwareProxy, nominal, levels=PAPER_LEVELS,
+                         progress: bool = False) -> tuple[Recording, bool]:
     """The proxy's recording, from its cache file if present, read back through :func:`load_recording`.
 
     Returns (recording, reused). The cache file name holds a hash of the proxy, the nominal model,

@@ -24,7 +24,8 @@ import torch
 
 __all__ = [
     "skew", "unskew", "hat", "vee", "ad", "coad", "Ad", "Ad_inv", "coAd", "inv_se3",
-    "exp_se3", "log_se3", "dexp", "ad_apply", "se3_coefficients", "dexp_coefficients", "dexp_apply", "Ad_apply", "Ad_dexp_apply", "Ad_inv_apply", "rotation_y",
+    "exp_se3", "log_se3", "dexp", "ad_apply", "se3_coefficients", "dexp_coefficients", "dexp_apply", "Ad_apply",
+    "Ad_dexp_apply", "Ad_inv_apply", "rotation_y",
 ]
 
 _F64 = torch.float64

@@ -27,7 +27,8 @@ from scipy.special import expit
 from torch import nn
 
 __all__ = ["NetworkConfig", "ShapeNetwork", "mlp", "save_model", "load_model", "ModelFileError",
-           "ModelFileWarning", "save_blob", "load_blob", "weights_checksum", "n_parameters", "folded_network", "FastPredictor", "fast_predictor"]
+           "ModelFileWarning", "save_blob", "load_blob", "weights_checksum", "n_parameters", "folded_network",
+           "FastPredictor", "fast_predictor"]
 
 _F64 = torch.float64
 
@@ -355,7 +356,8 @@ def weights_checksum(state_dict: dict) -> str:
 def _non_finite(state_dict: dict) -> list[str]:
     """Names of the floating-point entries with a NaN or an infinite value."""
     return [name for name, t in state_dict.items()
-            if isinstance(t, torch.Tensor) and (t.is_floating_point() or t.is_complex()) and not bool(torch.isfinite(t).all())]
+            if isinstance(t, torch.Tensor) and (t.is_floating_point() or t.is_complex())
+            and not bool(torch.isfinite(t).all())]
 
 
 def save_blob(blob: dict, path) -> Path:

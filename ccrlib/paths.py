@@ -92,7 +92,8 @@ def atomic_write(path, content: "str | bytes | Callable[[BinaryIO], object]") ->
     given the temporary file open for binary writing and writes the file into it
     (``lambda fh: torch.save(obj, fh)``, ``lambda fh: np.savez(fh, ...)``). A file object rather
     than a path, because writers given a path may write elsewhere (``np.savez`` appends ``.npz``)
-    or record the temporary name in the file (``torch.save`` names its archive after it). The data go to ``<name>.<host>.<pid>.<random>.partial`` in the same
+    or record the temporary name in the file (``torch.save`` names its archive after it). The data
+    go to ``<name>.<host>.<pid>.<random>.partial`` in the same
     folder, are flushed to disk, and then replace ``path`` in one ``os.replace``: a reader sees the
     old file or the new one, never a part. Two processes writing the same file at once both
     succeed; the last rename wins. On any exception (Ctrl-C included) the partial file is removed

@@ -291,7 +291,8 @@ def _evaluate(model, key: str, block, *args) -> torch.Tensor:
 def _split(out: torch.Tensor, n: int, nc: int):
     """KKT residual F (B, n + n_c) and the norms ||E_phys||, ||e|| (B,) from an evaluation."""
     F = out[:, :n + nc]
-    return F, torch.linalg.vector_norm(out[:, n + nc:2 * n + nc], dim=-1), torch.linalg.vector_norm(out[:, n:n + nc], dim=-1)
+    E_norm = torch.linalg.vector_norm(out[:, n + nc:2 * n + nc], dim=-1)
+    return F, E_norm, torch.linalg.vector_norm(out[:, n:n + nc], dim=-1)
 
 
 def _lu_solve(lu: tuple, F: torch.Tensor) -> torch.Tensor:

@@ -392,7 +392,8 @@ def pretrain(model, ref: Reference, train: TransferData, validation: TransferDat
 
     Stage 1 minimises w_p L_p + w_q L_q; then the weights are fixed (the paper's, or ours from the
     gradient norms at that point) and stage 2 minimises the complete objective, the physics terms
-    on ``physics_batch`` samples of one in every ``physics_every`` mini-batches. The network returned is the one of lowest
+    on ``physics_batch`` samples of one in every ``physics_every`` mini-batches. The network returned
+    is the one of lowest
     validation marker RMSE over stage 2 (checked every epoch).
     """
     from tqdm.auto import tqdm
@@ -451,7 +452,8 @@ def fine_tune(model, ref: Reference, pretrained: TransferNetwork, train: Transfe
     A frozen copy of the pretrained network gives q_ref; every mini-batch minimises
     w_p L_p,exp + w_q L_q,ref, and one in every ``physics_every`` adds alpha_phys (w_fk L_fk + w_l L_l
     + w_eq L_phys + w_con L_con) on ``physics_samples`` of its samples, with the weights that
-    ``config.weights`` names (by default the pretraining's). AdamW with weight decay and gradient-norm clipping; the stages run in turn and the
+    ``config.weights`` names (by default the pretraining's). AdamW with weight decay and gradient-norm
+    clipping; the stages run in turn and the
     network of lowest validation marker RMSE (checked every epoch) is returned.
     """
     from tqdm.auto import tqdm

@@ -19,8 +19,23 @@ from scipy.integrate import quad
 from ccrlib import lie
 from ccrlib.bases import STRAIN_COMPONENTS, StrainBasis, bending_basis, legendre
 from ccrlib.rod import OpenRod, RodSection, RodStack, quadrature_grid
-from helpers import (ARM_D, ARM_E, ARM_EI, ARM_L, ARM_NU, ARM_RHO, EPS, F64, R_T, central_difference,
-                     elastica, newton_solve, path_tol, rod_tip_ode, t64)
+from helpers import (
+    ARM_D,
+    ARM_E,
+    ARM_EI,
+    ARM_L,
+    ARM_NU,
+    ARM_RHO,
+    EPS,
+    F64,
+    R_T,
+    central_difference,
+    elastica,
+    newton_solve,
+    path_tol,
+    rod_tip_ode,
+    t64,
+)
 
 # Tolerances. Absolute ones of 1e-15..1e-13 compare closed forms with O(0.1-10) numbers made by
 # elementwise operations (Legendre recurrences, strains, arcs) or by a few 4x4 products and quadrature

@@ -40,12 +40,14 @@ def _fake_results(root: Path, table4: bool) -> Path:
     tables.mkdir(parents=True)
     p2 = paper_table("table2_reduction_pct")
     t2 = pd.DataFrame({"n_data": p2["n_data"], "noise": p2["noise"], "model": "pinn"})
-    for stem, pcol in (("rel_l2_pct", "rel_l2_reduction"), ("mean_E_phys", "E_phys_reduction"), ("mean_e", "e_reduction")):
+    stems = (("rel_l2_pct", "rel_l2_reduction"), ("mean_E_phys", "E_phys_reduction"), ("mean_e", "e_reduction"))
+    for stem, pcol in stems:
         t2[f"{stem} red. mean [%]"] = p2[pcol]
         t2[f"{stem} red. std [%]"] = 1.0
     t2.to_csv(tables / "table2.csv", index=False)
     p3 = paper_table("table3")
-    p3 = p3.replace({"Direct PINN": "PINN (plain PyTorch forward)", "Nonlinear solver": "paper's LM solver (ours, faithful)"})
+    p3 = p3.replace({"Direct PINN": "PINN (plain PyTorch forward)",
+                     "Nonlinear solver": "paper's LM solver (ours, faithful)"})
     extra = pd.DataFrame([["our solver, cold", 1e-12, 1e-13, 1e-13, 15.0],
                           ["PINN (compiled C forward)", 0.1597, 4.456e-4, 1.437e-3, 0.0179742]], columns=p3.columns)
     t3 = pd.concat([p3, extra])
@@ -200,8 +202,9 @@ def test_pages_render_in_headless_chromium(html: Path, tmp_path: Path) -> None:
     for page in ("index.html", "results.html"):
         proc = _browse(exe, html / page, tmp_path / "profile", "--dump-dom")
         dom = proc.stdout
-        assert proc.returncode == 0 and "<html" in dom, f"{page}: chromium exit {proc.returncode}: {proc.stderr[-2000:]}"
-        assert f"<title>" in dom and TITLE in dom, page
+        assert proc.returncode == 0 and "<html" in dom, \
+            f"{page}: chromium exit {proc.returncode}: {proc.stderr[-2000:]}"
+        assert "<title>" in dom and TITLE in dom, page
         assert "<table" in dom, f"{page}: no table rendered"
         # MathJax (vendored) ran: TeX became mjx-container elements.
         assert "<mjx-container" in dom, f"{page}: math not rendered by MathJax"

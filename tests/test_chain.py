@@ -15,8 +15,21 @@ import pytest
 import torch
 
 from ccrlib import lie, make_platform
-from helpers import (ARM_EI, ARM_L, BASE_SEP, EPS, F64, OBJ_EI, OBJ_L, R_T, central_difference, equilibrium,
-                     path_tol, platform, t64)
+from helpers import (
+    ARM_EI,
+    ARM_L,
+    BASE_SEP,
+    EPS,
+    F64,
+    OBJ_EI,
+    OBJ_L,
+    R_T,
+    central_difference,
+    equilibrium,
+    path_tol,
+    platform,
+    t64,
+)
 
 # Tolerances. Closed forms checked to 1e-15..1e-14 m (or rad) are O(0.1-1) numbers that a few
 # 4x4 products and quadrature sums of O(1) entries produce: a few ulps (1 ulp of 0.6 = 1.1e-16) on
@@ -62,7 +75,8 @@ def test_default_parameters_are_platform_md(model):
     p = model.params
     assert (p.arm_length, p.arm_diameter, p.arm_youngs_modulus, p.arm_poisson_ratio) == (0.4, 1.8e-3, 207e9, 0.3)
     assert (p.arm_density, p.base_separation, p.tendon_offset) == (39317.0, 0.629, 1.8e-3)
-    assert (p.object_length, p.object_diameter, p.object_youngs_modulus, p.object_density) == (0.22, 1.6e-3, 50e9, 6450.0)
+    assert (p.object_length, p.object_diameter, p.object_youngs_modulus, p.object_density) == \
+        (0.22, 1.6e-3, 50e9, 6450.0)
     assert p.gravity == 9.81 and p.marker_stations == (0.1, 0.2, 0.3, 0.4)
     assert (p.arm_order, p.object_order, p.torsion, p.n_gauss, p.zanna_order) == (1, 0, False, 5, 4)
 

@@ -23,8 +23,19 @@ import torch
 import ccrlib.data as data
 import ccrlib.solvers as solvers
 from ccrlib import make_platform
-from ccrlib.data import (DatasetError, benchmark_inputs, code_version, experimental_config, generate_dataset,
-                         input_grid, load_dataset, load_or_generate, save_dataset, simulation_config, split_indices)
+from ccrlib.data import (
+    DatasetError,
+    benchmark_inputs,
+    code_version,
+    experimental_config,
+    generate_dataset,
+    input_grid,
+    load_dataset,
+    load_or_generate,
+    save_dataset,
+    simulation_config,
+    split_indices,
+)
 from ccrlib.paths import ROOT
 
 LEVELS = (-5.0, 0.0, 5.0)
@@ -105,7 +116,8 @@ def test_configurations():
             == simulation_config(levels=LEVELS, gravity=9.0, arm_density=40000.0).digest())
     # ... and every ingredient changes it
     others = [exp, simulation_config(levels=(-4.0, 0.0, 4.0)), simulation_config(levels=LEVELS, arm_density=40000.0),
-              simulation_config(levels=LEVELS, arm_order=2), data.DatasetConfig(sim.name, levels=LEVELS, solver_tol=1e-11),
+              simulation_config(levels=LEVELS, arm_order=2),
+              data.DatasetConfig(sim.name, levels=LEVELS, solver_tol=1e-11),
               data.DatasetConfig(sim.name, levels=LEVELS, accept_tol=1e-6)]
     digests = [d] + [c.digest() for c in others]
     assert len(set(digests)) == len(digests)
@@ -138,7 +150,8 @@ def _check_dataset(ds, config, model):
     # operations on the same batch in this process (datasets go to tmp_path), so the values agree to
     # the bit (0 seen on every kernel); a stale norm or another q would be off by orders of magnitude.
     R = model.residual(torch.from_numpy(a["q"]), u)
-    np.testing.assert_allclose(a["E_phys_norm"], torch.linalg.vector_norm(R[:, :N], dim=-1).numpy(), rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(a["E_phys_norm"], torch.linalg.vector_norm(R[:, :N], dim=-1).numpy(),
+                               rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(a["e_norm"], torch.linalg.vector_norm(R[:, N:], dim=-1).numpy(), rtol=1e-9, atol=1e-15)
     # markers and tendon lengths are those of the model at the stored q
     q = torch.from_numpy(a["q"])

@@ -9,9 +9,19 @@ import pytest
 import torch
 
 from ccrlib import make_platform, solve_equilibrium
+from ccrlib.experiment import (
+    RECORDING_COLUMNS,
+    HardwareProxy,
+    RecordingError,
+    experimental_inputs,
+    group_split,
+    input_identifier,
+    load_recording,
+    pair_displacements,
+    record_proxy,
+    write_recording,
+)
 from helpers import ARM_L, path_tol
-from ccrlib.experiment import (RECORDING_COLUMNS, HardwareProxy, RecordingError, experimental_inputs, group_split,
-                               input_identifier, load_recording, pair_displacements, record_proxy, write_recording)
 
 LEVELS = (-5.0, 0.0, 5.0)                       # a 27-input experimental grid keeps these tests fast
 
@@ -107,7 +117,7 @@ def _edit(path, fn):
 
 
 def _set(lines, line_no, column, value):
-    header = lines_header = None
+    lines_header = None
     for ln in lines:
         if not ln.startswith("#"):
             lines_header = ln.split(",")
@@ -339,7 +349,8 @@ def test_format_version_and_non_ascii_digits(tmp_path):
     with pytest.raises(RecordingError, match="line 1: format 'ccr-recording/2'"):
         load_recording(path, LEVELS)
     path.write_text(text)
-    _rewrite(path, lambda f, h: f.__setitem__(h.index("repeat"), "\u00b2") if f[h.index("input_id")] == "G0026" else None)
+    _rewrite(path, lambda f, h: f.__setitem__(h.index("repeat"), "\u00b2")
+             if f[h.index("input_id")] == "G0026" else None)
     with pytest.raises(RecordingError, match="'repeat': '²' is not a non-negative integer"):
         load_recording(path, LEVELS)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from ccrlib import paths
-from ccrlib.paths import ROOT, atomic_write, remove_stale_partials
+from ccrlib.paths import atomic_write, remove_stale_partials
 
 
 @pytest.fixture

@@ -20,8 +20,7 @@ from ccrlib import arch_guess, make_platform, solve_equilibrium
 from ccrlib.chain import MARKER_NAMES, ClosedChainModel
 from ccrlib.platform import PlatformParameters
 from ccrlib.solvers import solve_lm_baseline
-from helpers import path_tol
-from helpers import F64, platform, t64
+from helpers import F64, path_tol, platform, t64
 
 N, NC = 16, 12
 

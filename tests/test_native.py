@@ -199,9 +199,8 @@ def test_a_kernel_that_fails_its_self_check_is_rejected_and_deleted(fresh_state,
 @needs_compiler
 def test_flags_the_compiler_rejects_fall_back_to_portable_ones(fresh_state, monkeypatch, tmp_path):
     real = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
-    picky = _fake_compiler(tmp_path / "picky-cc", f"""case "$*" in *-march=*) echo "picky-cc: no -march" >&2; exit 1;; esac
-exec {real} "$@"
-""")
+    script = 'case "$*" in *-march=*) echo "picky-cc: no -march" >&2; exit 1;; esac\n' + f'exec {real} "$@"\n'
+    picky = _fake_compiler(tmp_path / "picky-cc", script)
     monkeypatch.setenv("CC", str(picky))
     assert native.network_kernel() is not None
     status = native.kernel_status()

@@ -19,8 +19,7 @@ import pytest
 import torch
 from torch import nn
 
-from ccrlib.networks import (ModelFileError, NetworkConfig, ShapeNetwork, load_model, mlp, n_parameters,
-                             save_model)
+from ccrlib.networks import ModelFileError, NetworkConfig, ShapeNetwork, load_model, mlp, n_parameters, save_model
 from helpers import path_tol
 
 F64 = torch.float64
@@ -84,7 +83,12 @@ def test_two_branch_experimental_network_parameter_count():
     # (marker displacements) and 16 (GVS coordinates): 55 208 trainable parameters.
     by_hand = (3 * 128 + 128) + 3 * (128 * 128 + 128) + (128 * 24 + 24) + (128 * 16 + 16)
     assert by_hand == 55_208
-    pytest.skip("the two-branch network of the experimental section is not implemented yet")
+    from ccrlib.transfer import TransferNetwork
+
+    z3, z24, z16 = (torch.zeros(k, dtype=F64) for k in (3, 24, 16))
+    stats = {"dl_mean": z3, "dl_std": z3 + 1, "dp_mean": z24, "dp_std": z24 + 1, "q_mean": z16, "q_std": z16 + 1,
+             "dl_min": z3 - 1, "dl_max": z3 + 1}
+    assert n_parameters(TransferNetwork(stats)) == by_hand
 
 
 # =============================================================================================
@@ -403,7 +407,6 @@ def backend(request):
     """Each fast_predictor test runs on both backends. Where a C compiler exists the compiled one
     must build (backend="c" raises otherwise), so a broken kernel fails here instead of being
     skipped."""
-    from ccrlib import native
 
     if request.param == "c" and not native_expected():
         pytest.skip("no C compiler on this machine, or CCRLIB_NATIVE=0: only the NumPy backend exists")

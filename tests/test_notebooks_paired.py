@@ -60,7 +60,8 @@ def test_ipynb_has_no_outputs(source: Path) -> None:
     if not ipynb.is_file():
         pytest.skip(f"{ipynb.name} missing (reported by test_ipynb_exists_and_matches_source)")
     nb = nbformat.read(ipynb, as_version=4)
-    dirty = [i for i, c in enumerate(nb.cells) if c.cell_type == "code" and (c.outputs or c.execution_count is not None)]
+    dirty = [i for i, c in enumerate(nb.cells)
+             if c.cell_type == "code" and (c.outputs or c.execution_count is not None)]
     assert not dirty, (
         f"{ipynb.relative_to(ROOT)} has outputs or execution counts in cells {dirty}; "
         f"regenerate it without outputs: rm it, then {SYNC_HINT}"
@@ -85,7 +86,8 @@ def test_one_parameters_cell_with_profile(source: Path) -> None:
 
     values = {}
     for node in ast.parse(cell.source).body:
-        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        targets = (node.targets if isinstance(node, ast.Assign)
+                   else [node.target] if isinstance(node, ast.AnnAssign) else [])
         for t in targets:
             if isinstance(t, ast.Name):
                 values[t.id] = node.value

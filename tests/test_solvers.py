@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from ccrlib import arch_guess, make_platform, solve_equilibrium
-from ccrlib import solvers
+from ccrlib import arch_guess, make_platform, solve_equilibrium, solvers
 from ccrlib.solvers import EquilibriumSolution, newton_batched
 from helpers import BASE_SEP, F64, MIRROR_X, equilibrium, path_tol, platform, t64
 
@@ -414,7 +413,8 @@ def test_jacobian_model_matches_exact_jacobians():
     assert float(rel[0]) < 1e-6
     assert float(rel.max()) < 1e-3
     ref = solvers.reference_equilibrium(model)
-    assert float((torch.linalg.matrix_norm(ref.jacobian - exact) / torch.linalg.matrix_norm(exact))[1:].min()) > 3 * float(rel[1:].max())
+    table_err = torch.linalg.matrix_norm(ref.jacobian - exact) / torch.linalg.matrix_norm(exact)
+    assert float(table_err[1:].min()) > 3 * float(rel[1:].max())
     torch.testing.assert_close(solvers.jacobian_model(model, t64([ZERO])[0:1]),
                                ref.table[40][None], rtol=0, atol=0)   # the centre node: weights exactly 1 and 0
 

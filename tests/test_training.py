@@ -23,8 +23,15 @@ from ccrlib.data import input_grid
 from ccrlib.metrics import evaluate_predictions, relative_l2, residual_norms, response_relative_error
 from ccrlib.networks import NetworkConfig, ShapeNetwork
 from ccrlib.sweep import SweepTask, run_sweep, run_task, training_subset
-from ccrlib.training import (TrainingConfig, add_label_noise, balanced_weights, data_loss, gradient_norms,
-                             physics_losses, train_network)
+from ccrlib.training import (
+    TrainingConfig,
+    add_label_noise,
+    balanced_weights,
+    data_loss,
+    gradient_norms,
+    physics_losses,
+    train_network,
+)
 
 F64 = torch.float64
 N_COORD, N_CON = 16, 12            # n and n_c of the paper's model (Sec. IV-A)
@@ -402,7 +409,8 @@ def test_physics_batch_uses_a_random_part_of_each_mini_batch(train28, monkeypatc
         assert torch.equal(calls.pop(0), u)               # the weights: on the whole labelled set (eq. 29)
         assert all(c.shape == (5, 4) for c in calls)
         assert all(tuple(r) in rows for c in calls for r in c.tolist())
-        assert len({tuple(map(tuple, c.tolist())) for c in calls}) > 1, f"batch_size={batch_size}: same samples every step"
+        assert len({tuple(map(tuple, c.tolist())) for c in calls}) > 1, \
+            f"batch_size={batch_size}: same samples every step"
 
 
 def test_physics_terms_weighted_mean(eq):

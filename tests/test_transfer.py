@@ -12,10 +12,25 @@ from ccrlib import make_platform
 from ccrlib.data import experimental_config, load_or_generate
 from ccrlib.experiment import group_split
 from ccrlib.networks import ModelFileError, n_parameters
-from ccrlib.transfer import (FineTuneConfig, PretrainConfig, TransferData, TransferNetwork, calibrated_weights,
-                             effective_gradient_ratios, fine_tune, fine_tuning_weights, load_transfer_model,
-                             loss_terms, marker_metrics, paper_weights, pretrain, save_transfer_model,
-                             simulation_transfer_data, term_gradient_norms, training_statistics)
+from ccrlib.transfer import (
+    FineTuneConfig,
+    PretrainConfig,
+    TransferData,
+    TransferNetwork,
+    calibrated_weights,
+    effective_gradient_ratios,
+    fine_tune,
+    fine_tuning_weights,
+    load_transfer_model,
+    loss_terms,
+    marker_metrics,
+    paper_weights,
+    pretrain,
+    save_transfer_model,
+    simulation_transfer_data,
+    term_gradient_norms,
+    training_statistics,
+)
 from helpers import EPS, path_tol
 
 LEVELS = (-5.0, -2.5, 0.0, 2.5, 5.0)
