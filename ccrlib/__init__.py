@@ -1,6 +1,6 @@
 """ccrlib: GVS statics of a two-arm co-manipulative continuum robot, its solvers and its PINNs.
 
-The public face (shared/design/study.md)::
+The public face::
 
     from ccrlib import make_platform, solve_equilibrium
     model = make_platform()            # the paper's 16-coordinate model of the platform

@@ -1,9 +1,10 @@
 """Strain bases of the GVS parameterisation, ``xi(X) = B_xi(X) q + xi*`` (paper, eq. 3).
 
-Convention (platform.md, SoRoSim's): for each active strain component, in the order
-(torsion, bend-y, bend-z, elongation, shear-y, shear-z), the columns hold the Legendre polynomials
-``P_j(2 X / L - 1)`` for j = 0..order, ascending. Angular rows are scaled by 1/L, so the angular
-coordinates are dimensionless (L times a curvature coefficient); linear rows are not scaled.
+Convention (the platform's, chosen as SoRoSim's so that q means the same as there): for each active
+strain component, in the order (torsion, bend-y, bend-z, elongation, shear-y, shear-z), the columns
+hold the Legendre polynomials ``P_j(2 X / L - 1)`` for j = 0..order, ascending. Angular rows are
+scaled by 1/L, so the angular coordinates are dimensionless (L times a curvature coefficient); linear
+rows are not scaled.
 """
 
 from __future__ import annotations

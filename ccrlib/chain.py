@@ -1,8 +1,16 @@
 """The closed chain: two arms, the object on a free joint, two rigid connections (paper, Sec. II-C, II-D).
 
-Generalised coordinates, in order: ``q = [q_CR1, q_CR2, q_obj, q_pose]`` (platform.md): each arm's
-strain coordinates, the object's strain coordinates, and the six SE(3) exponential coordinates of the
-object's free joint (rotation first), ``g_obj(0) = exp(hat(q_pose))`` in the world.
+Generalised coordinates, in order: ``q = [q_CR1, q_CR2, q_obj, q_pose]`` (n = 4 + 4 + 2 + 6 = 16 with
+the paper's discretization, Sec. IV-A): each arm's strain coordinates, the object's strain coordinates,
+and the six SE(3) exponential coordinates of the object's free joint (rotation first),
+``g_obj(0) = exp(hat(q_pose))`` in the world.
+
+Frames: world z up, gravity along -z, x from CR1's base to CR2's base. Every rod's local x is its
+backbone tangent (reference strain xi* = (0,0,0, 1,0,0)); twists and wrenches are (angular; linear).
+CR1's base is at (0, 0, 0) with local (x, y, z) = (W+z, W+x, W+y); CR2's base at (0.629, 0, 0) with
+(W+z, W-x, W-y), so each arm's local y points at the other arm and bending about local z bows the arms
+towards each other. Tendon k of an arm sits at the section offset r_t (0, cos phi_k, sin phi_k),
+phi_k = 0, 90, 180, 270 deg, and ends at the tip.
 
 Connections (both rigid, ``B_p = I_6``): 1. A = CR1 tip, B = object at X = 0; 2. A = CR2 tip with
 offset ``R_y(pi)``, B = object at X = L_o. The closure error is ``e_i = log(g_B^-1 g_A)^vee`` and the
@@ -110,7 +118,9 @@ class ClosedChainModel:
         self.K = self._scatter.T @ torch.block_diag(*self.stack.stiffness()) @ self._scatter
         # With bending-only arm bases (no torsion, extension or shear) the tendon tangent in the
         # section frame is exactly the backbone tangent, so the tendon forces do not depend on q
-        # (gvs-notes, sec. 3); otherwise they are evaluated at each q.
+        # (with k_x = 0, gamma = e_x and a constant offset d, k x d has only an x component, so
+        # SoRoSim's cable tangent (k x d + gamma) / |k x d + gamma| is e_x); otherwise they are
+        # evaluated at each q.
         o = self.arm_basis.orders
         self.constant_actuation = o[0] is None and all(x is None for x in o[3:])
         self._tendon_forces0 = self._tendon_forces(torch.zeros(self.n, dtype=_F64))
@@ -256,7 +266,7 @@ class ClosedChainModel:
         """Lengths of the eight tendons and their generalised forces per unit tension.
 
         Returns lengths (..., 2, 4) [m] and forces (..., 2, 4, n), tendons ordered per arm at
-        0, 90, 180, 270 deg (platform.md).
+        0, 90, 180, 270 deg (section offsets r_t (0, cos phi, sin phi); see the module docstring).
         """
         q = self._as_q(q)
         if q.numel() == 0:

@@ -81,7 +81,11 @@ def pair_displacements(model, q: torch.Tensor, q_zero: torch.Tensor) -> torch.Te
 
 
 def experimental_inputs(levels=PAPER_LEVELS) -> torch.Tensor:
-    """The experimental grid (platform.md): u1..u3 on ``levels``, u4 = 0. (len(levels)^3, 4) [N]."""
+    """The experimental grid: u1..u3 on ``levels``, u4 = 0. (len(levels)^3, 4) [N].
+
+    Three actuated pairs: this study's reading of the paper's Sec. V, whose 1331 = 11^3 pretraining
+    configurations and 55 208-parameter network both imply a 3-dimensional input.
+    """
     from .data import input_grid
 
     return input_grid(levels, actuated=(0, 1, 2))
@@ -397,7 +401,7 @@ class HardwareProxy:
     """A synthetic physical platform: the nominal model with the mismatches of a real one.
 
     Every number is a choice of this study (the paper gives none); each says why a real platform
-    would differ from the nominal model (platform.md) by about that much.
+    would differ from the nominal model (the defaults of ``PlatformParameters``) by about that much.
 
     Material and geometry (the "real" rods):
         resolved_arm_order, resolved_object_order: the real rods are continua; the proxy resolves

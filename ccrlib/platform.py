@@ -1,4 +1,4 @@
-"""The canonical co-manipulative platform of ``shared/design/platform.md`` and its discretization.
+"""The canonical co-manipulative platform (the paper's Sec. V-A) and its GVS discretization (Sec. IV-A).
 
 ``make_platform(**overrides)`` builds the closed-chain model; every physical parameter and every
 discretization choice is a keyword. SI units throughout.
@@ -16,7 +16,10 @@ __all__ = ["PlatformParameters", "make_platform"]
 
 @dataclass(frozen=True)
 class PlatformParameters:
-    """Every number of the platform (platform.md) and of its GVS discretization (paper, Sec. IV-A).
+    """Every number of the platform (paper, Sec. V-A) and of its GVS discretization (paper, Sec. IV-A).
+
+    The marker stations are this study's choice (the paper gives none); frames and tendon layout are
+    stated in :mod:`ccrlib.chain`'s module docstring, the strain basis convention in :mod:`ccrlib.bases`.
 
     Checked at construction, each error naming its field: lengths, diameters, Young's moduli, the
     base separation and the tendon offset must be positive, densities and gravity non-negative,

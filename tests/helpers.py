@@ -1,9 +1,12 @@
 """Shared helpers of the mechanics tests: independent references, finite differences, a plain Newton.
 
 Nothing here calls the code under test to produce a reference value: the references are closed
-forms, scipy integrations of the governing ODEs, or numbers typed in from the design notes
-(``shared/design/platform.md``, ``shared/design/gvs-notes.md``). The cached equilibria at the bottom
-are model outputs, shared between test modules only to save solver time.
+forms, scipy integrations of the governing ODEs, or numbers typed in by hand: the platform's
+parameters from the paper (Sec. V-A) and the platform's description (frames and tendons as in
+``ccrlib.chain``'s module docstring), and cross-check values computed independently of ccrlib (closed
+forms, elastica solutions, a planar Ritz solution and an independent numpy implementation of the same
+GVS model), each named where a test uses it. The cached equilibria at the bottom are model outputs,
+shared between test modules only to save solver time.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import torch
 
 F64 = torch.float64
 
-# The platform's numbers, typed in from platform.md (not read from ccrlib's defaults).
+# The platform's numbers, typed in from the paper (Sec. V-A) and the platform's description (not read from
+# ccrlib's defaults).
 ARM_L = 0.400
 ARM_D = 1.8e-3
 ARM_E = 207e9
@@ -29,7 +33,7 @@ OBJ_E = 50e9
 BASE_SEP = 0.629
 MIRROR_X = BASE_SEP / 2                       # 0.3145 m
 ARM_I = math.pi * ARM_D ** 4 / 64
-ARM_EI = ARM_E * ARM_I                       # 0.1066670 N m^2 (gvs-notes §7)
+ARM_EI = ARM_E * ARM_I                       # 0.1066670 N m^2 (E pi d^4 / 64, by hand)
 OBJ_EI = OBJ_E * math.pi * OBJ_D ** 4 / 64   # 0.0160850 N m^2
 
 

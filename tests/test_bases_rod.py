@@ -1,9 +1,9 @@
 """Strain bases, quadrature, and the single-rod mechanics of ``ccrlib.bases`` / ``ccrlib.rod``.
 
 Issue items 2-7 (rod part). References: numpy's Legendre module, exact polynomial integrals, the
-closed-form section properties, the circular arc of a tendon-bent arm (gvs-notes T1), linear
-cantilever theory (T2), shooting solutions of the elastica (scipy), the exact tip of a rod with
-linear curvature (T3, scipy quad / ODE), and finite differences of the kinematics (T4).
+closed-form section properties, the circular arc of a tendon-bent arm (T1; T1..T4 head the sections
+below), linear cantilever theory (T2), shooting solutions of the elastica (scipy), the exact tip of a
+rod with linear curvature (T3, scipy quad / ODE), and finite differences of the kinematics (T4).
 """
 
 from __future__ import annotations
@@ -129,7 +129,7 @@ def test_quadrature_grid_extra_stations():
 
 def test_strain_basis_columns_and_scaling():
     """Columns by component (torsion, bend-y, bend-z, elongation, shear-y, shear-z), then order;
-    rows hold P_j(2 X / L - 1), the angular rows scaled by 1 / L (platform.md)."""
+    rows hold P_j(2 X / L - 1), the angular rows scaled by 1 / L (SoRoSim's convention, see ccrlib.bases)."""
     L = 0.37
     orders = (1, None, 2, 0, None, 1)
     B = StrainBasis(orders, L)
@@ -150,7 +150,7 @@ def test_strain_basis_columns_and_scaling():
 
 
 def test_bending_basis_layout():
-    """The arm basis of gvs-notes §1: q = (ky P0, ky P1, kz P0, kz P1); torsion first when asked."""
+    """The arm basis (SoRoSim's column order): q = (ky P0, ky P1, kz P0, kz P1); torsion first when asked."""
     B = bending_basis(ARM_L, 1)
     assert B.columns == [("bend_y", 0), ("bend_y", 1), ("bend_z", 0), ("bend_z", 1)]
     Bt = bending_basis(ARM_L, 2, torsion=True)
@@ -180,7 +180,7 @@ def test_section_properties():
     assert s.area == pytest.approx(A, rel=1e-15)
     assert s.second_moment == pytest.approx(I, rel=1e-15)
     assert s.shear_modulus == pytest.approx(G, rel=1e-15)
-    assert s.bending_stiffness == pytest.approx(0.1066670, abs=1e-7)            # gvs-notes §7
+    assert s.bending_stiffness == pytest.approx(0.1066670, abs=1e-7)            # E pi d^4 / 64, by hand
     assert ARM_RHO * s.area == pytest.approx(0.10005, abs=1e-5)                  # rho A of the arm
     np.testing.assert_allclose(s.stiffness_density, (2 * G * I, ARM_E * I, ARM_E * I, ARM_E * A, G * A, G * A),
                                rtol=1e-15)
@@ -207,7 +207,8 @@ def test_stack_validation():
 
 
 def test_arm_stiffness_matches_gvs_notes():
-    """K = (EI / L) diag(1, 1/3, 1, 1/3) = diag(0.266668, 0.088889, 0.266668, 0.088889) (gvs-notes §3)."""
+    """K = (EI / L) diag(1, 1/3, 1, 1/3) = diag(0.266668, 0.088889, 0.266668, 0.088889): EI / L times
+    the mean of P_j(2 X / L - 1)^2 over the arm (1 and 1/3), values by hand."""
     K = stack(bending_basis(ARM_L, 1)).stiffness()[0].numpy()
     EI_L = ARM_EI / ARM_L
     np.testing.assert_allclose(K, np.diag([EI_L, EI_L / 3, EI_L, EI_L / 3]), rtol=1e-14, atol=1e-15 * EI_L)
@@ -263,7 +264,7 @@ def test_tendon_bent_arc(phi_deg):
     rod = OpenRod(arm(), bending_basis(ARM_L, 1), gravity=(0.0, 0.0, 0.0), tendon_offsets=[list(R_T * d)])
     q = newton_solve(lambda q: rod.residual(q, tensions=t64([T])), torch.zeros(4, dtype=F64))
     kappa = T * R_T / ARM_EI
-    assert kappa == pytest.approx(0.0843747, abs=1e-7)                              # gvs-notes T1
+    assert kappa == pytest.approx(0.0843747, abs=1e-7)                              # T1: r_t T / EI
     # bending vector: curvature about z moves the tangent towards +y, about -y towards +z
     q_ref = np.array([-ARM_L * kappa * d[2], 0.0, ARM_L * kappa * d[1], 0.0])
     np.testing.assert_allclose(q.numpy(), q_ref, rtol=0, atol=1e-13)           # Newton to 1e-14 over EI/L ~ 0.3
@@ -350,7 +351,7 @@ def test_small_load_cantilever_is_linear_theory():
     w = rho * math.pi * ARM_D ** 2 / 4 * 9.81
     q, tip, deflection, slope = cantilever(rho)
     d_ref, s_ref = w * ARM_L ** 4 / (8 * ARM_EI), w * ARM_L ** 3 / (6 * ARM_EI)
-    assert d_ref == pytest.approx(7.48900e-7, rel=1e-5)                              # gvs-notes T2
+    assert d_ref == pytest.approx(7.48900e-7, rel=1e-5)                              # T2 at rho = 1
     assert deflection == pytest.approx(d_ref, rel=1e-6)
     assert slope == pytest.approx(s_ref, rel=1e-6)
     assert abs(tip[1, 3]) < 1e-15 and np.all(q.numpy()[2:] == 0.0)            # stays in the x-z plane
@@ -361,8 +362,9 @@ def test_small_load_cantilever_is_linear_theory():
 
 
 def test_self_weight_cantilever_nonlinear():
-    """Full arm density (w = 0.981486 N/m): the order-1 GVS numbers of gvs-notes T2, and convergence
-    to the elastica (scipy shooting; gvs-notes: 29.318 mm, 0.097827 rad) as the order rises."""
+    """Full arm density (w = 0.981486 N/m): the order-1 GVS numbers of an independent numpy
+    implementation (29.315 mm; q_ky = (0.097821, -0.146834)), and convergence to the elastica (scipy
+    shooting here; 29.318 mm, 0.097827 rad, as an independent elastica solution gave) as the order rises."""
     w = ARM_RHO * math.pi * ARM_D ** 2 / 4 * 9.81
     assert w == pytest.approx(0.981486, abs=1e-6)
     d_el, _, th_el = elastica(alpha_weight=w * ARM_L ** 3 / ARM_EI)
@@ -470,7 +472,7 @@ def zanna_errors(zanna_order, grids=(5, 10, 20)):
 
 def test_zanna4_converges_like_h4():
     exact, errs, slope = zanna_errors(4)
-    np.testing.assert_allclose(exact, [0.3212452, 0.2112381], rtol=0, atol=1e-7)        # gvs-notes T3
+    np.testing.assert_allclose(exact, [0.3212452, 0.2112381], rtol=0, atol=1e-7)        # T3: independent exact tip
     print(f"Zanna-4 tip errors at N = 5/10/20: {errs}, slope {slope:.2f}")
     assert 3.5 <= slope <= 4.6
     assert errs[0] < 2e-5 and errs[2] < 1e-7
@@ -502,7 +504,7 @@ def fd_body_jacobian(st, q, eps=1e-6):
 def test_body_jacobian_against_finite_differences(case):
     rng = np.random.default_rng(6)
     if case == "bending":
-        B, q = bending_basis(ARM_L, 1), t64([0.3, -0.2, 0.9, -0.5])              # gvs-notes T4
+        B, q = bending_basis(ARM_L, 1), t64([0.3, -0.2, 0.9, -0.5])              # the T4 state
     elif case == "torsion":
         B = bending_basis(ARM_L, 1, torsion=True)
         q = t64([0.4, -0.3, 0.3, -0.2, 0.9, -0.5])

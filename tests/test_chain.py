@@ -1,9 +1,10 @@
 """The closed-chain platform model (``ccrlib.chain`` via ``ccrlib.make_platform``): frames, closure,
 constraint Jacobian, projector, stiffness, gravity, tendons and input checks (issue items 7 and 9).
 
-References: the frames and numbers of platform.md, closed-form arcs, finite differences of the
-closure error, autograd Hessians / gradients of the energies, and gvs-notes §3 for the actuation
-matrix.
+References: the platform's frames (as stated in ccrlib.chain's module docstring) and the paper's numbers
+(Sec. V-A), closed-form arcs, finite differences of the closure error, autograd Hessians / gradients of
+the energies, and SoRoSim's cable formula, evaluated by hand for bending-only Legendre bases, for the
+actuation matrix.
 """
 
 from __future__ import annotations
@@ -72,6 +73,8 @@ def test_dimensions_and_slices(model):
 
 
 def test_default_parameters_are_platform_md(model):
+    """The defaults: the paper's numbers (Sec. V-A) and discretization (Sec. IV-A), and this study's
+    choices where the paper gives none (marker stations; N = 5 and Zanna-4, SoRoSim's defaults)."""
     p = model.params
     assert (p.arm_length, p.arm_diameter, p.arm_youngs_modulus, p.arm_poisson_ratio) == (0.4, 1.8e-3, 207e9, 0.3)
     assert (p.arm_density, p.base_separation, p.tendon_offset) == (39317.0, 0.629, 1.8e-3)
@@ -82,7 +85,7 @@ def test_default_parameters_are_platform_md(model):
 
 
 def test_base_frames_and_straight_markers(model):
-    """platform.md frames: CR1 at the origin with local (x, y, z) = (W+z, W+x, W+y); CR2 at
+    """The platform's frames: CR1 at the origin with local (x, y, z) = (W+z, W+x, W+y); CR2 at
     (0.629, 0, 0) with (W+z, W-x, W-y). Straight arms carry their markers at X = 0.1..0.4 m."""
     g = model.state(torch.zeros(16, dtype=F64)).g
     cr1 = t64([[0, 1, 0, 0], [0, 0, 1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
@@ -229,7 +232,8 @@ def test_stiffness_is_hessian_of_elastic_energy(model, rich, which):
 
 
 def test_default_stiffness_values(model):
-    """gvs-notes §3: arm (EI/L) diag(1, 1/3, 1, 1/3), object EI_o / L_o = 0.0731134, free joint 0."""
+    """SoRoSim's K for the default bases, by hand: arm (EI/L) diag(1, 1/3, 1, 1/3), object
+    EI_o / L_o = 0.0731134, free joint 0."""
     K = model.K.numpy()
     arm = ARM_EI / ARM_L * np.array([1, 1 / 3, 1, 1 / 3])
     obj = OBJ_EI / OBJ_L
@@ -285,7 +289,7 @@ def test_tendon_lengths_on_arcs(model):
 
 
 def test_default_actuation_matrix_is_gvs_notes(model):
-    """gvs-notes §3 (Legendre, 1/L scaling): r_t on CR1 kz0 for u1, -r_t on CR1 ky0 for u2,
+    """SoRoSim's cable formula (Legendre, 1/L scaling; P1 columns 0): r_t on CR1 kz0 for u1, -r_t on CR1 ky0 for u2,
     r_t on CR2 kz0 for u3, -r_t on CR2 ky0 for u4; nothing else; the same for either sign of u."""
     ref = torch.zeros(16, 4, dtype=F64)
     ref[2, 0], ref[0, 1], ref[6, 2], ref[4, 3] = R_T, -R_T, R_T, -R_T

@@ -1,10 +1,11 @@
 """Equilibrium solves (``ccrlib.solvers``): the batched Newton, the arch guess, the zero-input arch
 and its cross-check numbers, batching, optimality, and honest failure reporting (items 8 and 10).
 
-References: the shape facts of platform.md (inward bow, mirror symmetry about x = 0.3145 m, the
-plane y = 0), the T5 tables of gvs-notes §7 (reproduced independently; 6 printed decimals, compared
-to 2e-6), the planar Ritz and elastica cross-checks of the same section, and energy gradients /
-Hessians by autograd for the first- and second-order optimality conditions.
+References: the expected shape of the zero-input arch (inward bow, mirror symmetry about x = 0.3145 m,
+the plane y = 0), the equilibria of an independent numpy implementation of the same GVS model (called
+T5 here: zero input with and without gravity, and u = (5, -3, -2, 4); 6 printed decimals, compared to
+2e-6), an independent planar Ritz solution with exact integration and a high-fidelity elastica, and
+energy gradients / Hessians by autograd for the first- and second-order optimality conditions.
 """
 
 from __future__ import annotations
@@ -100,7 +101,7 @@ def test_arch_guess_is_a_closed_symmetric_constant_curvature_arch():
 # =============================================================================================
 
 def mirror_checks(model, q):
-    """platform.md: symmetric about x = 0.3145 m (markers and every pose), in the plane y = 0."""
+    """The layout's mirror symmetry: about x = 0.3145 m (markers and every pose), in the plane y = 0."""
     mk = model.markers(q)
     torch.testing.assert_close(mk[4:, 0], BASE_SEP - mk[:4, 0], rtol=0, atol=1e-12)
     torch.testing.assert_close(mk[4:, 2], mk[:4, 2], rtol=0, atol=1e-12)
@@ -131,8 +132,9 @@ def test_zero_input_arch_shape(gravity):
     mirror_checks(model, q)
     # no out-of-plane strain at zero input
     assert float(q[[0, 1, 4, 5, 8]].abs().max()) < 1e-12
-    # facts of platform.md: tip tangent ~55 deg from vertical, apex ~0.35 m, ~3 cm above the tips,
-    # arm curvature falling from ~4 to ~1 1/m, object in tension just under 1 N
+    # rounded facts of the expected arch (consistent with T5): tip tangent ~55 deg from vertical,
+    # apex ~0.35 m, ~3 cm above the tips, arm curvature falling from ~4 to ~1 1/m, object in tension
+    # just under 1 N
     g = model.poses(q)
     tip = g[0, model._tip[0]]
     assert 50 < math.degrees(math.acos(float(tip[2, 0]))) < 60
@@ -147,7 +149,7 @@ def test_zero_input_arch_shape(gravity):
 
 
 def test_t5_without_gravity():
-    """gvs-notes §7 T5, gravity-free table."""
+    """T5 without gravity: the independent implementation's zero-input equilibrium (n = 16, N = 5, Zanna-4)."""
     model, sol = platform(False), equilibrium(False, ZERO)
     q = sol.q.numpy()
     arm = [0, 0, 0.958761, -0.604222]
@@ -167,7 +169,7 @@ def test_t5_without_gravity():
 
 
 def test_t5_with_gravity():
-    """gvs-notes §7 T5, table with gravity."""
+    """T5 with gravity: the independent implementation's zero-input equilibrium."""
     model, sol = platform(True), equilibrium(True, ZERO)
     q = sol.q.numpy()
     np.testing.assert_allclose(q[2:4], [0.955762, -0.613506], rtol=0, atol=PRINTED)
@@ -180,7 +182,7 @@ def test_t5_with_gravity():
 
 
 def test_t5_actuated_case():
-    """gvs-notes §7 T5: u = (5, -3, -2, 4) with gravity."""
+    """T5, actuated: the independent implementation's equilibrium at u = (5, -3, -2, 4) with gravity."""
     model, sol = platform(True), equilibrium(True, U_T5)
     assert bool(sol.converged)
     q = sol.q.numpy()
@@ -197,7 +199,7 @@ def test_t5_actuated_case():
 
 
 def test_planar_ritz_cross_check():
-    """gvs-notes §7: a planar Ritz solution with exact integration gives arm (0.958789, -0.604169) and
+    """An independent planar Ritz solution with exact integration gives arm (0.958789, -0.604169) and
     object 1.224014 (gravity-free); with many Gauss points the model's quadrature error vanishes."""
     model = make_platform(gravity=0.0, n_gauss=15)
     sol = solve_equilibrium(model, t64(ZERO))
@@ -211,7 +213,7 @@ def test_planar_ritz_cross_check():
                                                       (True, (0.210826, 0.322169), None)],
                          ids=["no-gravity", "gravity"])
 def test_refined_model_approaches_the_elastica(gravity, tip_ref, apex_ref):
-    """gvs-notes §7: a high-fidelity elastica gives CR1's tip and the apex; the order-1 model is ~1 mm
+    """An independent high-fidelity elastica solution gives CR1's tip and the apex; the order-1 model is ~1 mm
     off, a refined basis must close that gap (to a few micrometres)."""
     model = make_platform(gravity=9.81 if gravity else 0.0, arm_order=3, object_order=3, n_gauss=11)
     sol = solve_equilibrium(model, t64(ZERO))
@@ -262,7 +264,8 @@ def test_batched_solve_equals_single_solves():
 
 
 def tensions(u):
-    """(arm, tendon 0/90/180/270 deg) tensions of the antagonistic-pair inputs (platform.md)."""
+    """(arm, tendon 0/90/180/270 deg) tensions of the antagonistic-pair inputs
+    (as in ClosedChainModel.actuation_matrix)."""
     u = torch.as_tensor(u, dtype=F64)
     pos, neg = torch.relu(u).reshape(2, 2), torch.relu(-u).reshape(2, 2)
     return torch.cat([pos, neg], dim=-1)
