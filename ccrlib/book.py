@@ -417,6 +417,18 @@ def _table3_like_for_like(ours: pd.DataFrame, paper: pd.DataFrame) -> str:
     rows.append(["paper: Direct PINN", "its 30 benchmark configurations", _g(p_pinn["rel_l2_pct"], 4),
                  _g(p_pinn["median_time_ms"], 3), f"{paper_speedup:,.0f} ×"])
     headers = ["PINN evaluation", "inputs", "rel. l2 error of q [%]", "median time [ms]", "speed-up over the LM solve"]
+    reading = [f"Our LM solve is {p_lm['median_time_ms'] / lm['median_time_ms']:.0f} times faster than the paper's, "
+               "so our speed-ups are smaller than the paper's for that reason, not because the network is slower."]
+    mine = _pick(ours, ("PINN (plain PyTorch forward)",))
+    recipe = _pick(ours, ("PINN, paper's recipe (plain PyTorch forward)",))
+    if mine is not None and recipe is not None:
+        split = [_pick(ours, (f"PINN ({who}) on the test split",)) for who in ("ours", "paper's recipe")]
+        on_split = (f" ({split[1]['rel_l2_pct'] / split[0]['rel_l2_pct']:.1f} times on the test split)"
+                    if all(r is not None for r in split) else "")
+        reading.insert(0, f"The paper's recipe ends {recipe['rel_l2_pct'] / mine['rel_l2_pct']:.1f} times less "
+                          f"accurate than ours on the benchmark inputs{on_split} and still "
+                          f"{p_pinn['rel_l2_pct'] / recipe['rel_l2_pct']:.0f} times more accurate than the paper's "
+                          "network: our recipe explains only part of the gap.")
     text = [
         "**Like for like.** The paper's error is over its 30 benchmark configurations, so ours beside it is "
         "over our benchmark inputs (30 in the full study, drawn from the test split), not over the whole "
@@ -425,6 +437,7 @@ def _table3_like_for_like(ours: pd.DataFrame, paper: pd.DataFrame) -> str:
         "rule, the last epoch) shows how much of the difference is our training recipe. Each speed-up is "
         "over our LM solve on this machine; the paper's is over its own.\n",
         _table_block("table-3-like", "Table III, like-for-like pairs", _md_table(headers, rows, "llrrr")),
+        "**Reading.** " + " ".join(reading) + "\n",
     ]
     return "\n".join(text)
 

@@ -35,12 +35,12 @@ print("profile:", P.name)
 # ## The platform
 #
 # Two 0.4 m spring-steel arms stand vertically 629 mm apart; a 0.22 m Nitinol rod is clamped
-# to both tips. The numbers are those of `shared/design/platform.md` (the paper's Sec. V-A where
-# it gives them). The model with the paper's discretization has n = 16 generalised
-# coordinates: for each arm, bending about its local y and z axes, each linear along the arm
-# (Legendre P0 and P1); for the object, constant bending about y and z; and the six SE(3)
-# exponential coordinates of the object's free joint. Two rigid connections add n_c = 12
-# closure equations.
+# to both tips. The numbers are the paper's (Sec. V-A) where it gives them and the study's stated
+# choices where it does not; `ccrlib.platform.PlatformParameters` lists them all. The model with
+# the paper's discretization has n = 16 generalised coordinates: for each arm, bending about its
+# local y and z axes, each linear along the arm (Legendre P0 and P1); for the object, constant
+# bending about y and z; and the six SE(3) exponential coordinates of the object's free joint.
+# Two rigid connections add n_c = 12 closure equations.
 
 # %%
 model = make_platform()

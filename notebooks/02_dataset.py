@@ -5,7 +5,8 @@
 # (Sec. IV-A): every antagonistic pair at −5, −4, …, 5 N, independently, 11⁴ = 14 641 inputs, solved
 # with MATLAB's Levenberg–Marquardt and kept only when both residual norms are below 1e-5. The
 # experimental section pretrains on a second grid of 11³ = 1331 inputs with the fourth pair idle
-# (platform.md explains why). This chapter generates both, or reuses them from the cache in
+# (the paper gives 1331 configurations and 55 208 network parameters, which only a three-dimensional input
+# yields; so the study actuates u1..u3 there). This chapter generates both, or reuses them from the cache in
 # `data/`, checks them, and times the solvers that produce them against the paper's solver.
 
 # %% tags=["parameters"]

@@ -127,7 +127,7 @@ if recording is None:
     print(f"hardware proxy recording ({'cached' if reused else 'recorded'}): {Path(rec.source).name} in the data folder")
     display(mismatch)
 else:
-    rec = load_recording(recording)          # indexed on the experimental grid of platform.md
+    rec = load_recording(recording)          # indexed on the experimental grid (u1..u3 on the levels, u4 = 0)
 source = "SYNTHETIC hardware proxy" if rec.synthetic else "measured recording"
 exp = recording_transfer_data(rec)
 zero_id = rec.input_id[(rec.u == 0).all(axis=1)][0]

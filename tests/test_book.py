@@ -73,7 +73,7 @@ def test_results_page_puts_every_paper_table_beside_ours(tmp_path: Path) -> None
     assert "+0.0" in page and "1 ×" in page
     assert "before: ours (synthetic)" in page and "after: paper's" in page and "0.497" in page
     assert "not in these results`" not in page
-    assert page.count("**Reading.**") == 3  # one each for Tables II, III and IV
+    assert page.count("**Reading.**") == 4  # Tables II, III (two: the pair, the like-for-like rows) and IV
     # Fig. 2 of the paper (the study's "Fig. 3") is ours; Figs. 4-5 are not produced yet.
     assert "fig3_ann_vs_pinn" in page and (tmp_path / "figs" / "fig3_ann_vs_pinn.png").is_file()
     assert page.count("has not written it yet") == 2
@@ -83,6 +83,7 @@ def test_results_page_puts_every_paper_table_beside_ours(tmp_path: Path) -> None
     assert "| PINN (plain PyTorch forward) | 30 benchmark inputs | 0.1597 | 0.177 | 101,377 × |" in like
     assert "| PINN (compiled C forward) | 30 benchmark inputs | 0.1597 | 0.018 | 1,000,000 × |" in like
     assert "| paper: Direct PINN | its 30 benchmark configurations | 0.1597 | 0.177 | 101,377 × |" in like
+    assert "Our LM solve is 1 times faster than the paper's" in like        # the same LM time as the paper's
 
 
 def test_results_page_says_what_is_missing(tmp_path: Path) -> None:
