@@ -8,7 +8,7 @@ inherit this process's environment, which is how the settings below reach notebo
   models written by tests or notebooks never land in the committed ``results/``. The
   folder is removed when pytest exits; set ``CCR_RESULTS`` yourself to keep the outputs.
 - ``CCRLIB_NATIVE_CACHE`` = a fresh temporary folder (unless already set): the compiled
-  network kernel (``ccrlib.native``) is built there once per run and removed with it, so
+  network kernel (``ccrlib.learn.native``) is built there once per run and removed with it, so
   tests never add builds to the user's ``~/.cache/ccrlib``.
 - ``PYTHONPATH`` starts with the repository root: kernels can ``import ccrlib``
   (pytest's own ``pythonpath`` ini option does not reach kernels).

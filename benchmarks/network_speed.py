@@ -10,7 +10,7 @@ Run from the repository root::
 benchmark inputs (``ccrlib.data.benchmark_inputs``); the median over inputs of the per-input
 medians, as notebook 04 reports it. Old: the TorchScript trace of ``folded_network`` (what notebook
 04 timed first); ``fast_predictor`` with its NumPy backend (the next version); ``fast_predictor`` with
-the compiled C kernel of ``ccrlib.native`` (what notebook 04 times now, where it builds). One torch
+the compiled C kernel of ``ccrlib.learn.native`` (what notebook 04 times now, where it builds). One torch
 thread, as notebook 04. Needs results/models/pinn_full.pt (notebook 04). The candidates are timed
 in alternation, ``--rounds`` times, in one process.
 
@@ -62,16 +62,16 @@ def uptime() -> str:
 
 def per_input_median(fn, inputs, warmup: int = 100, repeats: int = 500) -> float:
     """Notebook 04's protocol: median over inputs of the median of ``repeats`` timed calls [s]."""
-    from ccrlib.benchmark import time_call
+    from ccrlib.study.benchmark import time_call
 
     return float(np.median([time_call(lambda: fn(x), repeats=repeats, warmup=warmup).median for x in inputs]))
 
 
 def bench_predict(rounds: int) -> None:
     from ccrlib import paths
-    from ccrlib.benchmark import torch_threads
-    from ccrlib.data import benchmark_inputs
-    from ccrlib.networks import fast_predictor, folded_network, load_model
+    from ccrlib.data.datasets import benchmark_inputs
+    from ccrlib.learn.networks import fast_predictor, folded_network, load_model
+    from ccrlib.study.benchmark import torch_threads
 
     path = paths.models_dir() / "pinn_full.pt"
     if not path.exists():
@@ -116,8 +116,8 @@ def reference_epochs(model, u, q, config, u_box, epochs: int) -> float:
 
     Same initialisation, weights and losses as ``train_network``; returns (CPU, wall) seconds per epoch.
     """
-    from ccrlib.networks import ShapeNetwork
-    from ccrlib.training import balanced_weights, data_loss, gradient_norms, physics_losses
+    from ccrlib.learn.networks import ShapeNetwork
+    from ccrlib.learn.training import balanced_weights, data_loss, gradient_norms, physics_losses
 
     gen = torch.Generator().manual_seed(config.seed)
     torch.manual_seed(config.seed)
@@ -151,7 +151,7 @@ def new_epochs(model, u, q, config, u_box, epochs: int):
     (CPU, wall) seconds per epoch."""
     from dataclasses import replace
 
-    from ccrlib.training import train_network
+    from ccrlib.learn.training import train_network
 
     train_network(model, u, q, replace(config, epochs=0), u_box=u_box)    # warm-up (first calls in a worker)
     c0, t0 = time.process_time(), time.perf_counter()
@@ -165,8 +165,8 @@ def new_epochs(model, u, q, config, u_box, epochs: int):
 def _overhead_task(kind: str, n_data: int, collocation: int, collocation_batch):
     """(CPU, wall) seconds of a sweep task with 0 epochs: model, weights at initialisation, evaluation."""
     torch.set_num_threads(1)
-    from ccrlib.data import load_or_generate, simulation_config
-    from ccrlib.sweep import SweepTask, run_task
+    from ccrlib.data.datasets import load_or_generate, simulation_config
+    from ccrlib.learn.sweep import SweepTask, run_task
 
     ds, _ = load_or_generate(simulation_config(), progress=False)
     col = collocation if kind == "pinn+colloc" else 0
@@ -181,9 +181,9 @@ def _timing_task(impl: str, kind: str, n_data: int, epochs: int, collocation: in
     """One measurement in a worker: seconds per epoch of ``impl`` ("old"/"new") for (kind, N_d)."""
     torch.set_num_threads(1)
     from ccrlib import make_platform
-    from ccrlib.data import load_or_generate, simulation_config
-    from ccrlib.sweep import training_subset
-    from ccrlib.training import TrainingConfig
+    from ccrlib.data.datasets import load_or_generate, simulation_config
+    from ccrlib.learn.sweep import training_subset
+    from ccrlib.learn.training import TrainingConfig
 
     ds, _ = load_or_generate(simulation_config(), progress=False)
     U, Q = torch.as_tensor(ds.u), torch.as_tensor(ds.q)
@@ -202,7 +202,7 @@ def _timing_task(impl: str, kind: str, n_data: int, epochs: int, collocation: in
 def bench_train(epochs: int, rounds: int, jobs: int, full_epochs: int) -> None:
     from joblib import Parallel, delayed
 
-    from ccrlib.profiles import get_profile
+    from ccrlib.study.profiles import get_profile
 
     P = get_profile("full")
     cb = P.sweep_collocation_batch

@@ -35,8 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ccrlib import load_model, make_platform  # noqa: E402
-from ccrlib import solvers as new  # noqa: E402
-from ccrlib.data import benchmark_inputs  # noqa: E402
+from ccrlib.data.datasets import benchmark_inputs  # noqa: E402
+from ccrlib.solve import equilibrium as new  # noqa: E402
 
 
 def load_old(rev: str):

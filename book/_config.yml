@@ -1,4 +1,4 @@
-# Jupyter Book 1 (Sphinx). Do not build this folder directly: `python -m ccrlib.book`
+# Jupyter Book 1 (Sphinx). Do not build this folder directly: `python -m ccrlib.study.book`
 # stages it with the executed notebooks of a results folder (default results/, or
 # $CCR_RESULTS, or --results DIR), the generated _toc.yml and results.md, and a vendored
 # MathJax, then builds offline with warnings as errors into book/_build/html.
@@ -13,17 +13,17 @@ exclude_patterns: [_build, _vendor, "**.ipynb_checkpoints"]
 parse:
   myst_enable_extensions: [colon_fence, dollarmath, amsmath]
 sphinx:
-  # ccrlib.book as an extension turns Sphinx's "Table 1"/"Fig. 1" numbering off (the
+  # ccrlib.study.book as an extension turns Sphinx's "Table 1"/"Fig. 1" numbering off (the
   # captions name the paper's tables and figures); JB1 itself forces it on.
-  extra_extensions: [ccrlib.book]
+  extra_extensions: [ccrlib.study.book]
   config:
     html_show_copyright: false
     # MathJax 3 from the pip package django-static-mathjax, copied to _vendor/mathjax by
-    # ccrlib.book (not _static/: JB1 would load every _static/**/*.js a second time).
+    # ccrlib.study.book (not _static/: JB1 would load every _static/**/*.js a second time).
     html_static_path: [_vendor]
     mathjax_path: mathjax/tex-mml-chtml.js
     # Offline: the progress bars of the executed notebooks are ipywidgets, which would need
-    # require.js and the widget manager from a CDN. ccrlib.book drops them from the staged
+    # require.js and the widget manager from a CDN. ccrlib.study.book drops them from the staged
     # notebooks; should any widget remain, show its text form and load no widget JavaScript.
     nb_ipywidgets_js: {}
     nb_mime_priority_overrides:

@@ -11,9 +11,9 @@ The public face::
     net = load_model("results/models/pinn_full.pt"); net.predict(u)
 """
 
-from .networks import load_model
-from .platform import PlatformParameters, make_platform
-from .solvers import EquilibriumSolution, arch_guess, solve_equilibrium, solve_lm_baseline
+from .learn.networks import load_model
+from .model.platform import PlatformParameters, make_platform
+from .solve.equilibrium import EquilibriumSolution, arch_guess, solve_equilibrium, solve_lm_baseline
 
 __all__ = ["PlatformParameters", "make_platform", "solve_equilibrium", "EquilibriumSolution", "arch_guess",
            "solve_lm_baseline", "load_model"]

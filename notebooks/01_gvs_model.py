@@ -22,10 +22,10 @@ import pandas as pd
 import torch
 
 from ccrlib import arch_guess, make_platform, solve_equilibrium
-from ccrlib.benchmark import time_call
-from ccrlib.plots import plot_chain_3d, plot_chain_side, save_figure
-from ccrlib.profiles import get_profile
-from ccrlib.tables import write_table
+from ccrlib.study.benchmark import time_call
+from ccrlib.study.plots import plot_chain_3d, plot_chain_side, save_figure
+from ccrlib.study.profiles import get_profile
+from ccrlib.study.tables import write_table
 
 P = get_profile(profile)
 torch.set_num_threads(2)

@@ -21,12 +21,12 @@ import pandas as pd
 import torch
 
 from ccrlib import make_platform, solve_equilibrium
-from ccrlib.benchmark import torch_threads
-from ccrlib.data import benchmark_inputs, experimental_config, load_or_generate, simulation_config
-from ccrlib.plots import save_figure
-from ccrlib.profiles import get_profile
-from ccrlib.solvers import solve_lm_baseline
-from ccrlib.tables import write_table
+from ccrlib.study.benchmark import torch_threads
+from ccrlib.data.datasets import benchmark_inputs, experimental_config, load_or_generate, simulation_config
+from ccrlib.study.plots import save_figure
+from ccrlib.study.profiles import get_profile
+from ccrlib.solve.equilibrium import solve_lm_baseline
+from ccrlib.study.tables import write_table
 
 P = get_profile(profile)
 torch.set_num_threads(2)

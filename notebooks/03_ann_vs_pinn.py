@@ -30,14 +30,14 @@ import pandas as pd
 import torch
 
 from ccrlib import make_platform
-from ccrlib.data import load_or_generate, simulation_config
+from ccrlib.data.datasets import load_or_generate, simulation_config
 from ccrlib.paper import paper_table, paper_values
-from ccrlib.plots import save_figure
-from ccrlib.profiles import get_profile
-from ccrlib.sweep import SweepTask, run_sweep, training_subset
-from ccrlib.tables import write_table
-from ccrlib.training import balanced_weights, gradient_norms
-from ccrlib.networks import NetworkConfig, ShapeNetwork, n_parameters
+from ccrlib.study.plots import save_figure
+from ccrlib.study.profiles import get_profile
+from ccrlib.learn.sweep import SweepTask, run_sweep, training_subset
+from ccrlib.study.tables import write_table
+from ccrlib.learn.training import balanced_weights, gradient_norms
+from ccrlib.learn.networks import NetworkConfig, ShapeNetwork, n_parameters
 
 P = get_profile(profile)
 torch.set_num_threads(2)

@@ -26,16 +26,16 @@ import torch
 
 from ccrlib import make_platform, solve_equilibrium
 from ccrlib import paths
-from ccrlib.benchmark import time_call, torch_threads
-from ccrlib.data import benchmark_inputs, input_grid, load_or_generate, simulation_config, split_indices
-from ccrlib.metrics import evaluate_predictions, relative_l2, residual_norms
-from ccrlib.networks import fast_predictor, folded_network, load_model, save_model
+from ccrlib.study.benchmark import time_call, torch_threads
+from ccrlib.data.datasets import benchmark_inputs, input_grid, load_or_generate, simulation_config, split_indices
+from ccrlib.learn.metrics import evaluate_predictions, relative_l2, residual_norms
+from ccrlib.learn.networks import fast_predictor, folded_network, load_model, save_model
 from ccrlib.paper import paper_table
-from ccrlib.plots import save_figure
-from ccrlib.profiles import get_profile
-from ccrlib.solvers import solve_lm_baseline
-from ccrlib.tables import write_table
-from ccrlib.training import TrainingConfig, train_network
+from ccrlib.study.plots import save_figure
+from ccrlib.study.profiles import get_profile
+from ccrlib.solve.equilibrium import solve_lm_baseline
+from ccrlib.study.tables import write_table
+from ccrlib.learn.training import TrainingConfig, train_network
 
 P = get_profile(profile)
 torch.set_num_threads(2)
@@ -140,8 +140,8 @@ acc
 #
 # * **PINN** as the paper times it: 100 warm-up runs, then 500 timed forward evaluations per input
 #   on the CPU. The forward pass is the trained network in float64 with its normalisation folded
-#   into the first and last layers (`ccrlib.networks.fast_predictor`: the same function, equal to
-#   `predict()` within 1e-12), evaluated by a small C kernel that `ccrlib.native` compiles on first
+#   into the first and last layers (`ccrlib.learn.networks.fast_predictor`: the same function, equal to
+#   `predict()` within 1e-12), evaluated by a small C kernel that `ccrlib.learn.native` compiles on first
 #   use; where no C compiler exists it falls back to NumPy, and the cell below says which ran.
 #   The NumPy evaluation is timed too, and so is `predict()`, which also checks its input;
 # * **the PINN as plain PyTorch**: the same network called as an ordinary `torch.nn.Module`, one

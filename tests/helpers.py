@@ -3,7 +3,7 @@
 Nothing here calls the code under test to produce a reference value: the references are closed
 forms, scipy integrations of the governing ODEs, or numbers typed in by hand: the platform's
 parameters from the paper (Sec. V-A) and the platform's description (frames and tendons as in
-``ccrlib.chain``'s module docstring), and cross-check values computed independently of ccrlib (closed
+``ccrlib.model.chain``'s module docstring), and cross-check values computed independently of ccrlib (closed
 forms, elastica solutions, a planar Ritz solution and an independent numpy implementation of the same
 GVS model), each named where a test uses it. The cached equilibria at the bottom are model outputs,
 shared between test modules only to save solver time.

@@ -1,0 +1,181 @@
+"""Run profiles: the ONE place that says what ``"full"`` and ``"smoke"`` mean.
+
+A notebook receives only a profile *name* (its ``parameters`` cell has
+``profile = None``, papermill or ``$CCR_PROFILE`` fills it) and asks this module for
+the sizes that go with it::
+
+    from ccrlib.study.profiles import get_profile, resolve_profile
+    P = get_profile(resolve_profile(profile))
+    for order in P.discretization_orders: ...
+
+- ``full``: the paper's scale; what ``results/`` holds.
+- ``smoke``: seconds-to-minutes scale, same code paths; used by the tests (nbmake) and CI.
+
+To add a setting: add a field to :class:`Profile` and give it a value in both entries
+of ``_PROFILES``. There is deliberately no default value on the fields, so a profile
+cannot silently miss one.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+DEFAULT_PROFILE = "full"
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Sizes and switches of one study profile.
+
+    :ivar name: profile name, ``"full"`` or ``"smoke"``.
+    :ivar discretization_orders: arm strain-basis orders swept in the convergence study
+        (notebook 01); the object's order is one less.
+    :ivar benchmark_repeats: repeats of the single-input timings (notebook 01).
+    :ivar benchmark_batch: grid points per input of the batched timing (``n**4`` inputs).
+    :ivar dataset_levels: input values of the simulated grids [N] (notebook 02); the full
+        profile uses the paper's {-5, ..., 5}.
+    :ivar solver_benchmark_inputs: how many of the 30 benchmark configurations notebook 02 times.
+    :ivar solver_benchmark_repeats: repeats of each single-solve timing (notebook 02).
+    :ivar sweep_sizes, sweep_noise, sweep_seeds: the ANN-vs-PINN grid (notebook 03).
+    :ivar sweep_epochs: Adam epochs of every run (the paper's 500).
+    :ivar sweep_collocation: unlabelled collocation inputs of the "pinn+colloc" runs.
+    :ivar sweep_collocation_batch: of those, how many a training step evaluates the physics at
+        (a fresh random subset each step, weighted to an unbiased estimate of the loss over all;
+        ``TrainingConfig.collocation_batch``); ``None`` = all of them every step.
+    :ivar sweep_jobs: local joblib workers (one torch thread each).
+    :ivar full_epochs, full_batch, full_physics_batch: the full-data PINN of notebook 04.
+    :ivar paper_recipe_epochs: Adam epochs of notebook 04's second full-data PINN, trained with the
+        paper's recipe as far as it is stated (the paper's 500 at a constant 1e-3).
+    :ivar offgrid_inputs: random inputs between the grid points on which notebook 04 checks it.
+    :ivar pinn_timing: (warm-up runs, timed runs) per input of the PINN timing (the paper's 100, 500).
+    :ivar transfer_split: (train, validation, test) of the simulated pretraining set (notebook 05;
+        the paper's 931 / 199 / 201 of the 1331 configurations).
+    :ivar transfer_epochs: (supervised, physics-informed) pretraining epochs (the paper gives none).
+    :ivar proxy_protocol: (measurements, zero-input measurements, inputs measured twice) of the
+        hardware proxy's recording (the paper's 817 valid configurations).
+    :ivar experiment_split: (train, validation, test) of the recording (the paper's 571 / 122 / 124).
+    :ivar finetune_stages: (epochs, learning rate) of each fine-tuning stage (the paper's 100 at 5e-5,
+        then 50 at 1e-5).
+    :ivar finetune_alpha: alpha_phys of the fine-tuning (the paper's 0.05).
+    :ivar finetune_seeds: fine-tuning repeats (mini-batch order and physics samples) per variant.
+    """
+
+    name: str
+    discretization_orders: tuple[int, ...]
+    benchmark_repeats: int
+    benchmark_batch: int
+    dataset_levels: tuple[float, ...]
+    solver_benchmark_inputs: int
+    solver_benchmark_repeats: int
+    sweep_sizes: tuple[int, ...]
+    sweep_noise: tuple[float, ...]
+    sweep_seeds: int
+    sweep_epochs: int
+    sweep_collocation: int
+    sweep_collocation_batch: int | None
+    sweep_jobs: int
+    full_epochs: int
+    full_batch: int
+    full_physics_batch: int
+    paper_recipe_epochs: int
+    offgrid_inputs: int
+    pinn_timing: tuple[int, int]
+    transfer_split: tuple[int, int, int]
+    transfer_epochs: tuple[int, int]
+    proxy_protocol: tuple[int, int, int]
+    experiment_split: tuple[int, int, int]
+    finetune_stages: tuple[tuple[int, float], ...]
+    finetune_alpha: float
+    finetune_seeds: int
+
+
+_PROFILES: dict[str, Profile] = {
+    "full": Profile(
+        name="full",
+        discretization_orders=(1, 2, 3, 4, 5),
+        benchmark_repeats=200,
+        benchmark_batch=11,
+        dataset_levels=tuple(float(v) for v in range(-5, 6)),
+        solver_benchmark_inputs=30,
+        solver_benchmark_repeats=5,
+        sweep_sizes=(28, 70, 140),
+        sweep_noise=(0.0, 0.25, 0.5),
+        sweep_seeds=5,
+        sweep_epochs=500,
+        sweep_collocation=128,
+        sweep_collocation_batch=32,
+        sweep_jobs=2,
+        full_epochs=300,
+        full_batch=256,
+        full_physics_batch=32,
+        paper_recipe_epochs=500,
+        offgrid_inputs=500,
+        pinn_timing=(100, 500),
+        transfer_split=(931, 199, 201),
+        transfer_epochs=(300, 200),
+        proxy_protocol=(817, 5, 110),
+        experiment_split=(571, 122, 124),
+        finetune_stages=((100, 5e-5), (50, 1e-5)),
+        finetune_alpha=0.05,
+        finetune_seeds=5,
+    ),
+    "smoke": Profile(
+        name="smoke",
+        discretization_orders=(1, 2, 3),
+        benchmark_repeats=20,
+        benchmark_batch=6,
+        dataset_levels=(-5.0, -2.5, 0.0, 2.5, 5.0),
+        solver_benchmark_inputs=3,
+        solver_benchmark_repeats=1,
+        sweep_sizes=(28, 140),
+        sweep_noise=(0.0, 0.5),
+        sweep_seeds=2,
+        sweep_epochs=10,
+        sweep_collocation=32,
+        sweep_collocation_batch=8,
+        sweep_jobs=2,
+        full_epochs=5,
+        full_batch=128,
+        full_physics_batch=16,
+        paper_recipe_epochs=5,
+        offgrid_inputs=20,
+        pinn_timing=(5, 20),
+        transfer_split=(87, 19, 19),
+        transfer_epochs=(10, 2),
+        proxy_protocol=(40, 3, 5),
+        experiment_split=(28, 6, 6),
+        finetune_stages=((2, 5e-5), (1, 1e-5)),
+        finetune_alpha=0.05,
+        finetune_seeds=2,
+    ),
+}
+
+PROFILE_NAMES: tuple[str, ...] = tuple(_PROFILES)
+
+
+def resolve_profile(profile: str | None = None) -> str:
+    """Return the profile name to use.
+
+    :param profile: an explicit name, or ``None`` to fall back on ``$CCR_PROFILE``,
+        then on ``"full"``.
+    :returns: a valid profile name.
+    :raises ValueError: if the chosen name is not one of :data:`PROFILE_NAMES`.
+    """
+    name = profile if profile is not None else os.environ.get("CCR_PROFILE") or DEFAULT_PROFILE
+    if name not in _PROFILES:
+        raise ValueError(
+            f"unknown profile {name!r}; valid profiles are {', '.join(PROFILE_NAMES)}"
+            " (set by the notebook parameter `profile` or the CCR_PROFILE environment variable)"
+        )
+    return name
+
+
+def get_profile(name: str | None = None) -> Profile:
+    """Return the :class:`Profile` for ``name`` (resolved with :func:`resolve_profile`).
+
+    :param name: profile name, or ``None`` for ``$CCR_PROFILE`` / ``"full"``.
+    :returns: the frozen profile.
+    :raises ValueError: for an unknown name.
+    """
+    return _PROFILES[resolve_profile(name)]
