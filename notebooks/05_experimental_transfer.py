@@ -4,12 +4,12 @@
 # The paper's Sec. V pretrains a network on simulated configurations and fine-tunes it on 817
 # static configurations of the real platform, measured with a Vicon system. **Those measurements
 # are not public.** This chapter therefore runs the same pipeline on recordings of a **synthetic
-# hardware proxy** (`ccrlib.data.experiment.HardwareProxy`): the nominal model with the kinds of
+# hardware proxy** (`ccrlib.data.proxy.HardwareProxy`): the nominal model with the kinds of
 # mismatch a real platform has (finer strain resolution, material and geometry errors, tendon
 # compliance and friction, markers off the backbone axis, a misregistered Vicon frame, noise),
 # driven by the paper's protocol. Every number below that comes from the proxy is synthetic, and
 # the tables and figures say so. A lab with its own recordings passes them as the `recording`
-# parameter (the format is in `ccrlib.data.experiment`'s docstring and the README) and the same cells
+# parameter (the format is in `ccrlib.data.recording`'s docstring and the README) and the same cells
 # run on them.
 #
 # The network (Sec. V-C) maps the three actuated pairs' tendon displacements Δℓ to the eight
@@ -32,8 +32,8 @@ from ccrlib import make_platform
 
 from ccrlib import paths
 from ccrlib.data.datasets import experimental_config, load_or_generate
-from ccrlib.data.experiment import (MARKER_NAMES, HardwareProxy, group_split, load_or_record_proxy, load_recording,
-                               split_sizes)
+from ccrlib.data.proxy import HardwareProxy, load_or_record_proxy
+from ccrlib.data.recording import MARKER_NAMES, group_split, load_recording, split_sizes
 from ccrlib.learn.networks import n_parameters
 from ccrlib.paper import paper_table, paper_values
 from ccrlib.study.plots import save_figure

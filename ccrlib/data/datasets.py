@@ -24,13 +24,15 @@ from .. import paths
 
 __all__ = ["DatasetConfig", "Dataset", "input_grid", "simulation_config", "experimental_config", "split_indices",
            "benchmark_inputs",
-           "load_or_generate", "generate_dataset", "load_dataset", "code_version", "DatasetError"]
+           "load_or_generate", "generate_dataset", "load_dataset", "code_version", "DatasetError", "ARRAYS",
+           "array_checksums"]
 
 ACCEPT_TOL = 1e-5            # the paper's acceptance threshold on ||E_phys|| and ||e|| (Sec. IV-A)
 # Sources that determine a dataset, relative to the package: the model, the solvers, the shipped
 # platform descriptions and this module.
 _MODEL_SOURCES = ("model/*.py", "solve/*.py", "platforms/*.toml", "data/datasets.py")
-_ARRAYS = ("u", "q", "lam", "converged", "E_phys_norm", "e_norm", "iterations", "markers", "tendon_lengths")
+#: The arrays a dataset file holds, each with one row per input of the grid (see :class:`Dataset`).
+ARRAYS = ("u", "q", "lam", "converged", "E_phys_norm", "e_norm", "iterations", "markers", "tendon_lengths")
 
 
 class DatasetError(RuntimeError):
@@ -149,7 +151,9 @@ class Dataset:
         return len(self.arrays["u"])
 
 
-def _checksums(arrays: dict[str, np.ndarray]) -> dict[str, str]:
+def array_checksums(arrays: dict[str, np.ndarray]) -> dict[str, str]:
+    """SHA-256 (hex) of each array's bytes (C order), by name: the ``checksums`` of a dataset's meta,
+    which :func:`load_dataset` compares with the arrays it reads."""
     return {k: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest() for k, v in arrays.items()}
 
 
@@ -174,7 +178,7 @@ def generate_dataset(config: DatasetConfig, progress: bool = True) -> Dataset:
         }
     meta = {"config": config.to_dict(), "digest": config.digest(), "code_version": code_version(),
             "torch": torch.__version__, "n": model.n, "n_c": model.n_c, "generation_seconds": wall,
-            "checksums": _checksums(arrays)}
+            "checksums": array_checksums(arrays)}
     return Dataset(config, arrays, meta)
 
 
@@ -194,7 +198,7 @@ def load_dataset(config: DatasetConfig, path: Path | None = None) -> Dataset:
     try:
         with np.load(path, allow_pickle=False) as f:
             meta = json.loads(str(f["meta"]))
-            arrays = {k: f[k] for k in _ARRAYS}
+            arrays = {k: f[k] for k in ARRAYS}
     except FileNotFoundError:
         raise
     except Exception as exc:  # truncated zip, missing key, bad JSON
@@ -202,7 +206,7 @@ def load_dataset(config: DatasetConfig, path: Path | None = None) -> Dataset:
     if meta.get("digest") != config.digest():
         raise DatasetError(f"{path}: written for configuration {meta.get('digest')}, asked for {config.digest()} "
                            f"({config.name}); regenerate it")
-    if _checksums(arrays) != meta.get("checksums"):
+    if array_checksums(arrays) != meta.get("checksums"):
         raise DatasetError(f"{path}: checksum mismatch, the file is corrupted; delete it and regenerate")
     return Dataset(config, arrays, meta)
 

@@ -43,17 +43,18 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CompiledNetwork", "network_kernel", "kernel_status", "clear_cache", "SOURCE"]
+__all__ = ["CompiledNetwork", "network_kernel", "kernel_status", "forget_kernel", "clear_cache", "find_compiler",
+           "SOURCE", "ARCH_FLAGS"]
 
 SOURCE = Path(__file__).with_name("mlp_kernel.c")
 _COMPILE_FLAGS = ("-O3", "-ffast-math", "-fPIC", "-std=c99")
 _LINK_FLAGS = ("-shared",)
 _LIBS = ("-lm",)
 _CACHE_VERSION = b"2"      # bump when the build procedure changes in a way the key does not see
-# Tried in order until one compiles. 256-bit vectors: 14.1 against 15.3 us per prediction with
-# GCC's 128-bit default for this CPU (AMD EPYC, znver1), benchmarks/network_speed.py; the last
-# entry is portable.
-_ARCH_FLAGS = (("-march=native", "-mprefer-vector-width=256"), ("-march=native",), ())
+#: The architecture flags tried in order until a build compiles and passes its self-check.
+#: 256-bit vectors: 14.1 against 15.3 us per prediction with GCC's 128-bit default for this CPU
+#: (AMD EPYC, znver1), benchmarks/network_speed.py; the last entry is portable.
+ARCH_FLAGS = (("-march=native", "-mprefer-vector-width=256"), ("-march=native",), ())
 _ACTIVATIONS = {"expit": 0, "relu": 1}
 
 _state: dict = {}   # once per process: "lib" (ctypes.CDLL or None), "status" (str), "private_cache"
@@ -134,9 +135,15 @@ def kernel_status() -> str:
     return _state["status"]
 
 
+def forget_kernel() -> None:
+    """Forget this process's kernel: the next :func:`network_kernel` loads or builds it again,
+    reading ``$CC``, ``CCRLIB_NATIVE`` and ``CCRLIB_NATIVE_CACHE`` anew. The cached builds stay."""
+    _state.clear()
+
+
 def clear_cache() -> list[Path]:
     """Delete the cached builds (the next use builds again); returns the files removed."""
-    _state.clear()
+    forget_kernel()
     removed = []
     for path in _cache_dir().glob("mlp_kernel-*.so"):
         path.unlink(missing_ok=True)
@@ -147,7 +154,7 @@ def clear_cache() -> list[Path]:
 def _load():
     if os.environ.get("CCRLIB_NATIVE", "1").strip() == "0":
         return None, "disabled by CCRLIB_NATIVE=0: NumPy path"
-    cc, problem = _compiler()
+    cc, problem = find_compiler()
     if cc is None:
         return None, f"{problem}: NumPy path"
     try:
@@ -156,7 +163,7 @@ def _load():
     except (OSError, subprocess.SubprocessError) as exc:
         return None, f"the C compiler {shlex.join(cc)} does not run ({exc}): NumPy path"
     failures = []
-    for arch in _ARCH_FLAGS:
+    for arch in ARCH_FLAGS:
         flags = _COMPILE_FLAGS + arch
         try:
             path = _build(cc, version, flags)
@@ -179,9 +186,10 @@ def _load():
     return None, f"the C kernel could not be built or used ({'; '.join(failures)}): NumPy path"
 
 
-def _compiler():
-    """(the compiler command as a list, None) or (None, why there is none). ``$CC``, if set, is
-    used alone (it may carry words, e.g. ``ccache gcc``)."""
+def find_compiler() -> tuple[list[str] | None, str | None]:
+    """The C compiler the kernel is built with: (its command as a list, None), or (None, why
+    there is none). ``$CC``, if set, is used alone (it may carry words, e.g. ``ccache gcc``);
+    else the first of ``cc``, ``gcc``, ``clang`` on the ``PATH``."""
     if os.environ.get("CC", "").strip():
         cc = shlex.split(os.environ["CC"])
         found = shutil.which(cc[0])

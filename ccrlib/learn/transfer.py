@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..data.experiment import pair_displacements
+from ..data.recording import pair_displacements
 
 __all__ = ["TransferNetwork", "TransferData", "simulation_transfer_data", "recording_transfer_data",
            "PretrainConfig", "FineTuneConfig", "paper_weights", "loss_terms", "term_gradient_norms",

@@ -461,7 +461,7 @@ def build_manifest(
     }
 
 
-def _load_previous_entries(results_root: Path) -> dict[str, dict[str, Any]]:
+def load_previous_entries(results_root: Path) -> dict[str, dict[str, Any]]:
     """Per-notebook entries of an existing manifest (empty if none or unreadable).
 
     An entry still ``running`` belongs to a run that died without recording its end (killed,
@@ -605,7 +605,7 @@ def run_study(
     executed_dir = results_root / "notebooks"
 
     parameters = {"profile": profile, **extra}
-    entries = _load_previous_entries(results_root) if only is not None else {}
+    entries = load_previous_entries(results_root) if only is not None else {}
     version = code_version()
     env_info = environment()
     for src in find_notebooks(nb_dir):  # notebooks of the folder that never ran anywhere

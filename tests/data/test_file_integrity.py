@@ -144,26 +144,27 @@ CHILD = textwrap.dedent('''
     else:
         import numpy as np
         from ccrlib import make_platform
-        from ccrlib.data import experiment
+        from ccrlib.data import proxy as hardware_proxy
+        from ccrlib.data import recording
 
         levels = (-5.0, 0.0, 5.0)
-        nominal, proxy = make_platform(), experiment.HardwareProxy()
+        nominal, proxy = make_platform(), hardware_proxy.HardwareProxy()
 
         def fake_record(proxy, nominal, levels, path=None, progress=False):
             # a small deterministic recording instead of the proxy's minute of solves
             index = np.array([13, 13, 0, 26])
-            u = experiment.experimental_inputs(levels).numpy()[index]
+            u = recording.experimental_inputs(levels).numpy()[index]
             dl = np.array([[0, 0, 0], [0, 0, 0], [-1e-5, -1e-5, -1e-5], [1e-5, 1e-5, 1e-5]])
             markers = 0.3 + 1e-4 * np.arange(4)[:, None, None] * np.ones((4, 8, 3))
             markers[1] = markers[0]
-            return experiment.write_recording(path, index, np.array([0, 1, 0, 0]), u, dl, markers,
-                                              {"synthetic": "true"})
+            return recording.write_recording(path, index, np.array([0, 1, 0, 0]), u, dl, markers,
+                                             {"synthetic": "true"})
 
-        experiment.record_proxy = fake_record
+        hardware_proxy.record_proxy = fake_record
 
         def run():
-            rec, reused = experiment.load_or_record_proxy(proxy, nominal, levels)
-            path = experiment.proxy_path(proxy, nominal, levels)
+            rec, reused = hardware_proxy.load_or_record_proxy(proxy, nominal, levels)
+            path = hardware_proxy.proxy_path(proxy, nominal, levels)
             return {"reused": reused, "rows": len(rec), "path": str(path)}
 
     if role == "A":
@@ -225,7 +226,7 @@ def test_two_processes_generate_one_dataset_at_once(tmp_path):
 
     import numpy as np
 
-    from ccrlib.data.datasets import _checksums
+    from ccrlib.data.datasets import array_checksums
 
     out, data_dir = _run_two_writers(tmp_path, "data")
     assert out["A"]["checksums"] == out["B"]["checksums"]
@@ -233,7 +234,7 @@ def test_two_processes_generate_one_dataset_at_once(tmp_path):
     assert [p.name for p in data_dir.iterdir()] == [path.name]
     with np.load(path, allow_pickle=False) as f:                          # the last rename: A's, intact
         meta = json.loads(str(f["meta"]))
-        assert _checksums({k: f[k] for k in meta["checksums"]}) == meta["checksums"] == out["A"]["checksums"]
+        assert array_checksums({k: f[k] for k in meta["checksums"]}) == meta["checksums"] == out["A"]["checksums"]
 
 
 def test_two_processes_record_one_proxy_at_once(tmp_path):
@@ -268,25 +269,22 @@ def test_datasets_models_recordings_tables_get_umask_permissions(tmp_path, monke
     import pandas as pd
 
     from ccrlib.data import datasets as data
-
-    from ccrlib.data import experiment
-
+    from ccrlib.data import recording
     from ccrlib.learn import networks
-
     from ccrlib.study import tables
 
     monkeypatch.setenv("CCR_DATA", str(tmp_path / "data"))
     monkeypatch.setenv("CCR_RESULTS", str(tmp_path / "results"))
     cfg = data.experimental_config(levels=(0.0,))
-    arrays = {k: np.zeros((1, 2)) for k in data._ARRAYS}
-    ds = data.Dataset(cfg, arrays, {"digest": cfg.digest(), "checksums": data._checksums(arrays)})
+    arrays = {k: np.zeros((1, 2)) for k in data.ARRAYS}
+    ds = data.Dataset(cfg, arrays, {"digest": cfg.digest(), "checksums": data.array_checksums(arrays)})
     written = [data.save_dataset(ds)]
     net = networks.ShapeNetwork(networks.NetworkConfig(hidden=(3,)), [-1] * 4, [1] * 4, [0] * 16, [1] * 16)
     written.append(networks.save_model(net, tmp_path / "models" / "m.pt"))
     index = np.array([13, 0])
-    u = experiment.experimental_inputs((-5.0, 0.0, 5.0)).numpy()[index]
-    written.append(experiment.write_recording(tmp_path / "rec.csv", index, [0, 0], u, np.zeros((2, 3)),
-                                              np.full((2, 8, 3), 0.3), {}))
+    u = recording.experimental_inputs((-5.0, 0.0, 5.0)).numpy()[index]
+    written.append(recording.write_recording(tmp_path / "rec.csv", index, [0, 0], u, np.zeros((2, 3)),
+                                             np.full((2, 8, 3), 0.3), {}))
     written += list(tables.write_table(pd.DataFrame({"a": [1.0]}), "t").values())
     for p in written:
         assert _mode(Path(p)) == 0o644, p

@@ -1,4 +1,4 @@
-"""Recording files as a lab or a spreadsheet writes them (ccrlib.data.experiment.load_recording):
+"""Recording files as a lab or a spreadsheet writes them (ccrlib.data.recording.load_recording):
 encodings, separators, blank lines, and tendon displacements in the wrong unit."""
 
 from __future__ import annotations
@@ -10,7 +10,13 @@ import pytest
 import torch
 
 from ccrlib import make_platform, solve_equilibrium
-from ccrlib.data.experiment import RecordingError, experimental_inputs, load_recording, pair_displacements, write_recording
+from ccrlib.data.recording import (
+    RecordingError,
+    experimental_inputs,
+    load_recording,
+    pair_displacements,
+    write_recording,
+)
 
 LEVELS = (-5.0, 0.0, 5.0)
 ZERO = 13                                       # the zero input's index on the 27-input grid

@@ -21,7 +21,7 @@ from ccrlib.learn import native
 from helpers import path_tol
 
 ROOT = Path(__file__).resolve().parents[2]
-HAVE_COMPILER = native._compiler()[0] is not None
+HAVE_COMPILER = native.find_compiler()[0] is not None
 needs_kernel = pytest.mark.skipif(
     not HAVE_COMPILER or os.environ.get("CCRLIB_NATIVE", "1").strip() == "0",
     reason="no C compiler on this machine, or CCRLIB_NATIVE=0")
@@ -51,11 +51,13 @@ def _fake_compiler(path: Path, script: str) -> Path:
 
 @pytest.fixture
 def fresh_state(monkeypatch, tmp_path):
-    """A process state with no kernel loaded yet, the kernel enabled, and an empty build cache."""
-    monkeypatch.setattr(native, "_state", {})
+    """A process state with no kernel loaded yet, the kernel enabled, and an empty build cache;
+    afterwards the kernel is forgotten again, so that the next use loads it under the restored settings."""
+    native.forget_kernel()
     monkeypatch.delenv("CCRLIB_NATIVE", raising=False)
     monkeypatch.setenv("CCRLIB_NATIVE_CACHE", str(tmp_path / "cache"))
-    return tmp_path / "cache"
+    yield tmp_path / "cache"
+    native.forget_kernel()
 
 
 @needs_kernel
@@ -176,7 +178,7 @@ def test_build_is_cached_reused_and_cleared(fresh_state):
     assert len(built) == 1 and str(built[0]) in native.kernel_status()
     assert not [p for p in fresh_state.iterdir() if p not in built]      # no temporary left behind
     stamp = built[0].stat().st_mtime_ns
-    native._state.clear()
+    native.forget_kernel()
     assert native.network_kernel() is not None
     assert sorted(fresh_state.glob("mlp_kernel-*.so")) == built and built[0].stat().st_mtime_ns == stamp
     assert native.clear_cache() == built and not list(fresh_state.glob("*.so"))
@@ -192,7 +194,7 @@ def test_a_kernel_that_fails_its_self_check_is_rejected_and_deleted(fresh_state,
     assert native.network_kernel() is None
     status = native.kernel_status()
     assert "self-check" in status and "NumPy path" in status
-    assert status.count("self-check") == len(native._ARCH_FLAGS)      # every flag set tried
+    assert status.count("self-check") == len(native.ARCH_FLAGS)      # every flag set tried
     assert not list(fresh_state.glob("*.so"))                        # and no rejected build kept
 
 
@@ -213,8 +215,9 @@ def test_an_unusable_cache_folder_falls_back_to_a_private_one(fresh_state, monke
     blocker.write_text("not a folder")
     monkeypatch.setenv("CCRLIB_NATIVE_CACHE", str(blocker / "cache"))
     assert native.network_kernel() is not None
-    private = native._state["private_cache"]
-    assert private in native.kernel_status() and Path(private).stat().st_mode & 0o077 == 0
+    built = Path(native.kernel_status().rsplit("; ", 1)[1].rstrip(")"))      # "... (cc flags; <path>)"
+    private = built.parent
+    assert built.is_file() and private.name.startswith("ccrlib-native-") and private.stat().st_mode & 0o077 == 0
 
 
 def test_disabled_by_environment(fresh_state, monkeypatch):
@@ -250,6 +253,6 @@ def test_a_failing_compiler_falls_back_to_numpy(fresh_state, monkeypatch, tmp_pa
 def test_no_compiler_or_a_missing_cc_falls_back_to_numpy(fresh_state, monkeypatch):
     monkeypatch.setenv("CC", "/nonexistent/cc -O2")
     assert native.network_kernel() is None and "/nonexistent/cc" in native.kernel_status()
-    native._state.clear()
-    monkeypatch.setattr(native, "_compiler", lambda: (None, "no C compiler ($CC, cc, gcc or clang) found"))
+    native.forget_kernel()
+    monkeypatch.setattr(native, "find_compiler", lambda: (None, "no C compiler ($CC, cc, gcc or clang) found"))
     assert native.network_kernel() is None and "no C compiler" in native.kernel_status()

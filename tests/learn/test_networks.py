@@ -417,7 +417,7 @@ def native_expected() -> bool:
     """Whether the compiled kernel must be available: a compiler exists and it is not disabled."""
     from ccrlib.learn import native
 
-    return native._compiler()[0] is not None and os.environ.get("CCRLIB_NATIVE", "1").strip() != "0"
+    return native.find_compiler()[0] is not None and os.environ.get("CCRLIB_NATIVE", "1").strip() != "0"
 
 
 def _trained_looking_net(activation="tanh", seed=3):

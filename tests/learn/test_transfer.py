@@ -10,7 +10,7 @@ import torch
 
 from ccrlib import make_platform
 from ccrlib.data.datasets import experimental_config, load_or_generate
-from ccrlib.data.experiment import group_split
+from ccrlib.data.recording import group_split
 from ccrlib.learn.networks import ModelFileError, n_parameters
 from ccrlib.learn.transfer import (
     FineTuneConfig,

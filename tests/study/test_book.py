@@ -1,4 +1,5 @@
-"""Tests of the book (``ccrlib.study.book``): results page, offline build, and what a browser shows.
+"""Tests of the book (``ccrlib.study.book``): staging, offline build, and what a browser shows.
+(The results page's content: tests/study/test_results_page.py.)
 
 The build test runs the study on the smoke profile into a temporary folder (about two
 minutes on two cores: the notebooks must be executed by papermill to have outputs; nbmake
@@ -19,10 +20,8 @@ import subprocess
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
-import pandas as pd
 import pytest
 
-from ccrlib.paper import paper_table
 from ccrlib.study import book
 from ccrlib.study import runner as study
 
@@ -31,86 +30,20 @@ CORE_NOTEBOOKS = ("01_gvs_model", "02_dataset", "03_ann_vs_pinn", "04_solver_ben
 
 
 # --------------------------------------------------------------------------------------
-# The results page on hand-made tables (fast, no build)
+# Staging (fast, no build)
 # --------------------------------------------------------------------------------------
 
 
-def _fake_results(root: Path, table4: bool) -> Path:
-    """A results root with the paper's own numbers as 'ours' (so every Δ is zero)."""
-    tables = root / "tables"
-    tables.mkdir(parents=True)
-    p2 = paper_table("table2_reduction_pct")
-    t2 = pd.DataFrame({"n_data": p2["n_data"], "noise": p2["noise"], "model": "pinn"})
-    stems = (("rel_l2_pct", "rel_l2_reduction"), ("mean_E_phys", "E_phys_reduction"), ("mean_e", "e_reduction"))
-    for stem, pcol in stems:
-        t2[f"{stem} red. mean [%]"] = p2[pcol]
-        t2[f"{stem} red. std [%]"] = 1.0
-    t2.to_csv(tables / "table2.csv", index=False)
-    p3 = paper_table("table3")
-    p3 = p3.replace({"Direct PINN": "PINN (plain PyTorch forward)",
-                     "Nonlinear solver": "paper's LM solver (ours, faithful)"})
-    extra = pd.DataFrame([["our solver, cold", 1e-12, 1e-13, 1e-13, 15.0],
-                          ["PINN (compiled C forward)", 0.1597, 4.456e-4, 1.437e-3, 0.0179742]], columns=p3.columns)
-    t3 = pd.concat([p3, extra])
-    t3.insert(1, "inputs", "30 benchmark inputs")
-    t3.to_csv(tables / "table3.csv", index=False)
-    if table4:
-        t4 = paper_table("table4").copy()
-        t4["model"] = ["before fine-tuning", "after fine-tuning"]
-        t4.to_csv(tables / "table4.csv", index=False)
-    (root / "figures").mkdir()
-    for name in ("01_zero_input_arch.png", "fig3_ann_vs_pinn.png"):
-        (root / "figures" / name).write_bytes(b"not really a png")
-    return root
-
-
-def test_results_page_puts_every_paper_table_beside_ours(tmp_path: Path) -> None:
-    res = _fake_results(tmp_path / "res", table4=True)
-    page = book.results_page(res, tmp_path / "figs")
-    for heading in ("## Table II", "## Table III", "## Table IV", "## The paper's figures and ours"):
-        assert heading in page
-    # Paper's numbers appear in columns headed as the paper's; equal inputs give zero differences.
-    assert "paper's [%]" in page and "45.26" in page and "67.88" in page
-    assert "+0.0" in page and "1 ×" in page
-    assert "before: ours (synthetic)" in page and "after: paper's" in page and "0.497" in page
-    assert "not in these results`" not in page
-    assert page.count("**Reading.**") == 4  # Tables II, III (two: the pair, the like-for-like rows) and IV
-    # Fig. 2 of the paper (the study's "Fig. 3") is ours; Figs. 4-5 are not produced yet.
-    assert "fig3_ann_vs_pinn" in page and (tmp_path / "figs" / "fig3_ann_vs_pinn.png").is_file()
-    assert page.count("has not written it yet") == 2
-    assert "our solver, cold" in page  # our extra Table III rows, without paper columns
-    # The like-for-like pairs: each PINN evaluation's speed-up over the LM solve beside the paper's.
-    like = page[page.index("**Like for like.**"):page.index("Table III, our further rows")]
-    assert "| PINN (plain PyTorch forward) | 30 benchmark inputs | 0.1597 | 0.177 | 101,377 × |" in like
-    assert "| PINN (compiled C forward) | 30 benchmark inputs | 0.1597 | 0.018 | 1,000,000 × |" in like
-    assert "| paper: Direct PINN | its 30 benchmark configurations | 0.1597 | 0.177 | 101,377 × |" in like
-    assert "Our LM solve is 1 times faster than the paper's" in like        # the same LM time as the paper's
-
-
-def test_results_page_says_what_is_missing(tmp_path: Path) -> None:
-    res = _fake_results(tmp_path / "res", table4=False)
-    (res / "tables" / "table3.csv").unlink()
-    page = book.results_page(res)
-    assert "Table IV: not in these results" in page and "table4.csv" in page
-    assert "Table III: not in these results" in page
-    assert "## Table II" in page and "45.26" in page
-
-
-def test_pages_print_no_absolute_path_of_the_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The results and index pages name the results folder relative to the repo, else by its name."""
-    res = _fake_results(tmp_path / "res", table4=False)
-    page = book.results_page(res) + book._index_page(res, [])
+def test_index_page_prints_no_absolute_path_of_the_results(tmp_path: Path) -> None:
+    """The index page names the results folder by its name (outside the repo), lists every notebook."""
+    res = tmp_path / "res"
+    res.mkdir()
+    page = book.index_page(res, ["01_gvs_model"])
     assert str(tmp_path) not in page
     assert "Rendered from `res` (no manifest.json there)" in page
-    assert "`res/tables/table4.csv` does not exist" in page
-    (res / "manifest.json").write_text('{"notebooks": []}')
-    assert "Rendered from `res`; per notebook" in book.results_page(res)
-    # Inside the repository: the path relative to it.
-    monkeypatch.setattr(book.paths, "ROOT", tmp_path)
-    page = book.results_page(res)
-    assert "Rendered from `res`; per notebook" in page and str(tmp_path) not in page
-    monkeypatch.setattr(book.paths, "ROOT", tmp_path.parent)
-    assert f"Rendered from `{tmp_path.name}/res`;" in book.results_page(res)
+    assert "[01_gvs_model](notebooks/01_gvs_model.ipynb)" in page
+    assert "02_dataset (not in these results)" in page
+    assert "<!-- ccrlib.study.book: build info -->" not in page
 
 
 def test_toc_lists_only_present_notebooks(tmp_path: Path) -> None:

@@ -407,7 +407,7 @@ def test_ctrl_c_records_interrupted_and_exits_130(tmp_path: Path) -> None:
 def test_stale_running_entry_becomes_interrupted(tmp_path: Path) -> None:
     """A run killed outright leaves "running"; the next --only run reads it as "interrupted"."""
     study.write_manifest({"notebooks": [{"name": "01_a", "status": "running"}]}, tmp_path)
-    assert study._load_previous_entries(tmp_path)["01_a"]["status"] == "interrupted"
+    assert study.load_previous_entries(tmp_path)["01_a"]["status"] == "interrupted"
 
 
 # --------------------------------------------------------------------------------------

@@ -1,0 +1,91 @@
+"""Tests of the results page (``ccrlib.study.results_page``) on hand-made tables: every paper
+table beside ours, what is missing, and no absolute path of this machine in the page (fast, no build)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ccrlib import paths
+from ccrlib.paper import paper_table
+from ccrlib.study.results_page import results_page
+
+
+def _fake_results(root: Path, table4: bool) -> Path:
+    """A results root with the paper's own numbers as 'ours' (so every Δ is zero)."""
+    tables = root / "tables"
+    tables.mkdir(parents=True)
+    p2 = paper_table("table2_reduction_pct")
+    t2 = pd.DataFrame({"n_data": p2["n_data"], "noise": p2["noise"], "model": "pinn"})
+    stems = (("rel_l2_pct", "rel_l2_reduction"), ("mean_E_phys", "E_phys_reduction"), ("mean_e", "e_reduction"))
+    for stem, pcol in stems:
+        t2[f"{stem} red. mean [%]"] = p2[pcol]
+        t2[f"{stem} red. std [%]"] = 1.0
+    t2.to_csv(tables / "table2.csv", index=False)
+    p3 = paper_table("table3")
+    p3 = p3.replace({"Direct PINN": "PINN (plain PyTorch forward)",
+                     "Nonlinear solver": "paper's LM solver (ours, faithful)"})
+    extra = pd.DataFrame([["our solver, cold", 1e-12, 1e-13, 1e-13, 15.0],
+                          ["PINN (compiled C forward)", 0.1597, 4.456e-4, 1.437e-3, 0.0179742]], columns=p3.columns)
+    t3 = pd.concat([p3, extra])
+    t3.insert(1, "inputs", "30 benchmark inputs")
+    t3.to_csv(tables / "table3.csv", index=False)
+    if table4:
+        t4 = paper_table("table4").copy()
+        t4["model"] = ["before fine-tuning", "after fine-tuning"]
+        t4.to_csv(tables / "table4.csv", index=False)
+    (root / "figures").mkdir()
+    for name in ("01_zero_input_arch.png", "fig3_ann_vs_pinn.png"):
+        (root / "figures" / name).write_bytes(b"not really a png")
+    return root
+
+
+def test_results_page_puts_every_paper_table_beside_ours(tmp_path: Path) -> None:
+    res = _fake_results(tmp_path / "res", table4=True)
+    page = results_page(res, tmp_path / "figs")
+    for heading in ("## Table II", "## Table III", "## Table IV", "## The paper's figures and ours"):
+        assert heading in page
+    # Paper's numbers appear in columns headed as the paper's; equal inputs give zero differences.
+    assert "paper's [%]" in page and "45.26" in page and "67.88" in page
+    assert "+0.0" in page and "1 ×" in page
+    assert "before: ours (synthetic)" in page and "after: paper's" in page and "0.497" in page
+    assert "not in these results`" not in page
+    assert page.count("**Reading.**") == 4  # Tables II, III (two: the pair, the like-for-like rows) and IV
+    # Fig. 2 of the paper (the study's "Fig. 3") is ours; Figs. 4-5 are not produced yet.
+    assert "fig3_ann_vs_pinn" in page and (tmp_path / "figs" / "fig3_ann_vs_pinn.png").is_file()
+    assert page.count("has not written it yet") == 2
+    assert "our solver, cold" in page  # our extra Table III rows, without paper columns
+    # The like-for-like pairs: each PINN evaluation's speed-up over the LM solve beside the paper's.
+    like = page[page.index("**Like for like.**"):page.index("Table III, our further rows")]
+    assert "| PINN (plain PyTorch forward) | 30 benchmark inputs | 0.1597 | 0.177 | 101,377 × |" in like
+    assert "| PINN (compiled C forward) | 30 benchmark inputs | 0.1597 | 0.018 | 1,000,000 × |" in like
+    assert "| paper: Direct PINN | its 30 benchmark configurations | 0.1597 | 0.177 | 101,377 × |" in like
+    assert "Our LM solve is 1 times faster than the paper's" in like        # the same LM time as the paper's
+
+
+def test_results_page_says_what_is_missing(tmp_path: Path) -> None:
+    res = _fake_results(tmp_path / "res", table4=False)
+    (res / "tables" / "table3.csv").unlink()
+    page = results_page(res)
+    assert "Table IV: not in these results" in page and "table4.csv" in page
+    assert "Table III: not in these results" in page
+    assert "## Table II" in page and "45.26" in page
+
+
+def test_results_page_prints_no_absolute_path_of_the_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The results page names the results folder relative to the repo, else by its name."""
+    res = _fake_results(tmp_path / "res", table4=False)
+    page = results_page(res)
+    assert str(tmp_path) not in page
+    assert "Rendered from `res` (no manifest.json there)" in page
+    assert "`res/tables/table4.csv` does not exist" in page
+    (res / "manifest.json").write_text('{"notebooks": []}')
+    assert "Rendered from `res`; per notebook" in results_page(res)
+    # Inside the repository: the path relative to it.
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    page = results_page(res)
+    assert "Rendered from `res`; per notebook" in page and str(tmp_path) not in page
+    monkeypatch.setattr(paths, "ROOT", tmp_path.parent)
+    assert f"Rendered from `{tmp_path.name}/res`;" in results_page(res)
