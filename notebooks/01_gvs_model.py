@@ -48,8 +48,8 @@ params = pd.DataFrame([(f.name, getattr(model.params, f.name)) for f in dataclas
                       columns=["parameter", "value"])
 print(model)
 print("coordinates:", {k: (v.start, v.stop) for k, v in model.slices.items()})
-print("arm basis columns:", model.arm_basis.columns)
-print("object basis columns:", model.object_basis.columns)
+print("arm basis columns:", model.bases_of_rods["CR1"].columns)
+print("object basis columns:", model.bases_of_rods["obj"].columns)
 params
 
 # %% [markdown]

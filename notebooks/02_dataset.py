@@ -25,7 +25,7 @@ from ccrlib.study.benchmark import torch_threads
 from ccrlib.data.datasets import benchmark_inputs, experimental_config, load_or_generate, simulation_config
 from ccrlib.study.plots import save_figure
 from ccrlib.study.profiles import get_profile
-from ccrlib.solve.equilibrium import solve_lm_baseline
+from ccrlib import solve_lm_baseline
 from ccrlib.study.tables import write_table
 
 P = get_profile(profile)

@@ -33,7 +33,7 @@ from ccrlib.learn.networks import fast_predictor, folded_network, load_model, sa
 from ccrlib.paper import paper_table
 from ccrlib.study.plots import save_figure
 from ccrlib.study.profiles import get_profile
-from ccrlib.solve.equilibrium import solve_lm_baseline
+from ccrlib import solve_lm_baseline
 from ccrlib.study.tables import write_table
 from ccrlib.learn.training import TrainingConfig, train_network
 

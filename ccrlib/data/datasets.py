@@ -127,8 +127,8 @@ class Dataset:
     """A generated dataset: arrays (numpy) and the configuration that produced them.
 
     Arrays: u (N, 4) [N]; q (N, n); lam (N, n_c); converged (N,) bool; E_phys_norm, e_norm (N,);
-    iterations (N,); markers (N, 8, 3) [m]; tendon_lengths (N, 2, 4) [m]; accepted (N,) bool =
-    converged and both norms below accept_tol.
+    iterations (N,); markers (N, 8, 3) [m]; tendon_lengths (N, 8) [m] (CR1 0/90/180/270 deg, then
+    CR2's); accepted (N,) bool = converged and both norms below accept_tol.
     """
 
     config: DatasetConfig

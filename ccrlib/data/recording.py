@@ -72,13 +72,32 @@ def pair_displacements(model, q: torch.Tensor, q_zero: torch.Tensor) -> torch.Te
     positive u_k pulls and l_- its antagonist: positive when the motor reels the 0/90 deg tendon in.
     One servo spool drives both tendons of a pair, so the half-difference is what it displaces.
 
+    For any description: input k's l_+ is its tendon of sign +1, l_- its tendon of sign -1 (each
+    input must drive one of each).
+
     Args:
         q: configurations (..., n); q_zero: the zero-input configuration (n,).
     Returns:
-        (..., 4) [m], pairs in the order of u (CR1 0/180, CR1 90/270, CR2 0/180, CR2 90/270).
+        (..., n_u) [m], pairs in the order of u (CR1 0/180, CR1 90/270, CR2 0/180, CR2 90/270).
     """
-    d = model.tendon_lengths(q) - model.tendon_lengths(q_zero)          # (..., 2, 4)
-    return (-(d[..., :2] - d[..., 2:]) / 2).reshape(*d.shape[:-2], 4)
+    plus, minus = _antagonistic_pairs(model)
+    d = model.tendon_lengths(q) - model.tendon_lengths(q_zero)          # (..., T)
+    return -(d[..., plus] - d[..., minus]) / 2
+
+
+def _antagonistic_pairs(model) -> tuple[list[int], list[int]]:
+    """Per input, the index of its sign +1 tendon and of its sign -1 tendon."""
+    tendons = model.description.tendons
+    plus, minus = [], []
+    for name in model.input_names:
+        p = [j for j, t in enumerate(tendons) if t.input == name and t.sign > 0]
+        m = [j for j, t in enumerate(tendons) if t.input == name and t.sign < 0]
+        if len(p) != 1 or len(m) != 1:
+            raise ValueError(f"pair_displacements needs one tendon of each sign per input; input {name!r} drives "
+                             f"{len(p)} of sign +1 and {len(m)} of sign -1")
+        plus += p
+        minus += m
+    return plus, minus
 
 
 def experimental_inputs(levels=PAPER_LEVELS) -> torch.Tensor:

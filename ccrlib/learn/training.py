@@ -82,12 +82,12 @@ def physics_losses(model, net: ShapeNetwork, u: torch.Tensor) -> tuple[torch.Ten
 
 def physics_terms(model, q_hat: torch.Tensor, u: torch.Tensor,
                   weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """L_phys and L_con of predictions q_hat (N, n) at inputs u (N, 4) [N], as in :func:`physics_losses`.
+    """L_phys and L_con of predictions q_hat (N, n) at inputs u (N, n_u), as in :func:`physics_losses`.
 
     ``weights`` (N,), optional: per-sample weights w_j, giving sum_j w_j ||E_j||^2 / (n sum_j w_j)
     (the collocation subset of ``TrainingConfig.collocation_batch``); None = the plain mean.
     """
-    E2 = model._residual(q_hat, u) ** 2
+    E2 = model.residual_batched(q_hat, u) ** 2
     phys, con = E2[:, :model.n], E2[:, model.n:]
     if weights is None:
         return phys.mean(), con.mean()

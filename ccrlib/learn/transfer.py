@@ -157,7 +157,7 @@ def simulation_transfer_data(model, dataset) -> tuple[TransferData, Reference]:
 
 
 def recording_transfer_data(recording) -> TransferData:
-    """Delta l, Delta p (eq. 32) and u of a :class:`ccrlib.data.experiment.Recording`; no q labels."""
+    """Delta l, Delta p (eq. 32) and u of a :class:`ccrlib.data.recording.Recording`; no q labels."""
     label = "synthetic hardware proxy" if recording.synthetic else "measured"
     return TransferData(torch.as_tensor(recording.dl, dtype=_F64),
                         torch.as_tensor(recording.dp.reshape(-1, 24), dtype=_F64),
@@ -214,9 +214,9 @@ def loss_terms(model, net: TransferNetwork, ref: Reference, dl, dp=None, u=None,
 def _markers_and_residual(model, q: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``model.markers(q)`` (N, 24) [m] and ``model.residual(q, u)`` (N, n + n_c) from one kinematics
     pass (the markers are stations of the same integration), differentiable."""
-    st = model._state(q)
-    E_phys = model._project(st.A, model._generalized_force(st, u))
-    markers = st.g[:, :2, model._marker_idx, :3, 3].reshape(len(q), 24)
+    st = model.state_block(q)
+    E_phys = model.project(st.A, model.force_block(st, u))
+    markers = model.marker_positions(st).reshape(len(q), -1)
     return markers, torch.cat([E_phys, st.e], dim=-1)
 
 

@@ -1,20 +1,23 @@
-"""The closed chain: two arms, the object on a free joint, two rigid connections (paper, Sec. II-C, II-D).
+"""The chain model: the GVS statics of any platform description (paper, Sec. II-C, II-D).
 
-Generalised coordinates, in order: ``q = [q_CR1, q_CR2, q_obj, q_pose]`` (n = 4 + 4 + 2 + 6 = 16 with
-the paper's discretization, Sec. IV-A): each arm's strain coordinates, the object's strain coordinates,
-and the six SE(3) exponential coordinates of the object's free joint (rotation first),
-``g_obj(0) = exp(hat(q_pose))`` in the world.
+A :class:`ChainModel` is assembled from a :class:`~ccrlib.model.description.PlatformDescription`: rods
+whose bases are fixed in the world, free (a six-coordinate free joint) or carried by a station of an
+earlier rod; tendons along spans of the rods; external point wrenches; rigid connections that close
+loops. The paper's platform (:func:`ccrlib.make_platform`) is one description of it.
 
-Frames: world z up, gravity along -z, x from CR1's base to CR2's base. Every rod's local x is its
-backbone tangent (reference strain xi* = (0,0,0, 1,0,0)); twists and wrenches are (angular; linear).
-CR1's base is at (0, 0, 0) with local (x, y, z) = (W+z, W+x, W+y); CR2's base at (0.629, 0, 0) with
-(W+z, W-x, W-y), so each arm's local y points at the other arm and bending about local z bows the arms
-towards each other. Tendon k of an arm sits at the section offset r_t (0, cos phi_k, sin phi_k),
-phi_k = 0, 90, 180, 270 deg, and ends at the tip.
+Generalised coordinates, in order: every rod's strain coordinates (in the order of the rods), then the
+six SE(3) exponential coordinates (rotation first) of every free joint, ``g_base = exp(hat(q_pose))``
+in the world. The paper's platform gives ``q = [q_CR1, q_CR2, q_obj, q_pose]``, n = 16.
 
-Connections (both rigid, ``B_p = I_6``): 1. A = CR1 tip, B = object at X = 0; 2. A = CR2 tip with
-offset ``R_y(pi)``, B = object at X = L_o. The closure error is ``e_i = log(g_B^-1 g_A)^vee`` and the
-reaction wrench lambda_i acts in B's connection frame, so the generalised reaction is ``A^T lambda``.
+Frames: world z up, gravity along -z. Every rod's local x is its backbone tangent (reference strain
+xi* = (0,0,0, 1,0,0)); twists and wrenches are (angular; linear). A connection's closure error is
+``e_i = log(g_b^-1 g_a)^vee`` (eq. 13) and its reaction wrench lambda_i acts in b's frame, so the
+generalised reaction is ``A^T lambda`` with ``A = Ad_{g_ba} J_a - J_b`` (eq. 14).
+
+The public contract (what solvers, trainers and plots use) is written down once in
+:class:`ccrlib.model.contract.StaticModel`. Methods named ``*_block`` are its inner-loop kernels: they
+take float64 tensors already checked (``check_q``/``check_u``) with one common batch shape and do
+no checks of their own.
 """
 
 from __future__ import annotations
@@ -25,119 +28,207 @@ from dataclasses import dataclass
 
 import torch
 
-from .bases import bending_basis
-from .lie import Ad, Ad_inv, Ad_inv_apply, all_branches, inv_se3, log_se3, rotation_y
-from .platform import PlatformParameters
-from .rod import RodSection, RodStack, quadrature_grid
+from .bases import StrainBasis
+from .description import PlatformDescription
+from .lie import Ad, Ad_inv, Ad_inv_apply, all_branches, exp_se3, inv_se3, log_se3
+from .rod import RodStack, quadrature_grid
 
-__all__ = ["ClosedChainModel", "ChainState"]
+__all__ = ["ChainModel", "ChainState", "BATCH_BLOCK"]
 
 _F64 = torch.float64
-ARM1, ARM2, OBJ = 0, 1, 2
-_CHUNK = 4096                      # samples per block in batched residual evaluations
-MARKER_NAMES = tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, 5))   # of the default four stations
-
-
-def marker_names(n_stations: int) -> tuple[str, ...]:
-    """Names of the markers of a model with ``n_stations`` marker stations per arm: CR1_M1.., CR2_M1.."""
-    return tuple(f"CR{a}_M{i}" for a in (1, 2) for i in range(1, n_stations + 1))
+BATCH_BLOCK = 4096                 # samples per block in batched residual evaluations
 
 
 @dataclass
 class ChainState:
-    """Everything the statics needs at one q (batched): poses, Jacobian increments, closure."""
+    """Everything the statics needs at one q (batched): poses, Jacobian increments, closure.
+
+    R rods, S stations per rod (padded), K = S - 1 steps, m the largest rod coordinate count, F free
+    joints, n_c = 6 x connections.
+    """
 
     @property
     def g(self) -> torch.Tensor:
-        """World poses of every station, (..., 3, S, 4, 4)."""
+        """World poses of every station, (..., R, S, 4, 4)."""
         return self.bases[..., None, :, :] @ self.g_rel
 
     q: torch.Tensor           # (..., n)
-    q_loc: torch.Tensor       # (..., 3, m) each rod's own coordinates, zero padded
-    bases: torch.Tensor       # (..., 3, 4, 4) world poses of the rods' bases (the object's: free joint)
-    g_rel: torch.Tensor       # (..., 3, S, 4, 4) poses relative to each rod's base
-    Y: torch.Tensor | None    # (..., 3, K, 6, m) base-frame Jacobian increments of each step
-    T_pose: torch.Tensor | None  # (..., 6, 6) body Jacobian of the object's base w.r.t. q_pose
+    q_loc: torch.Tensor       # (..., R, m) each rod's own coordinates, zero padded
+    bases: torch.Tensor       # (..., R, 4, 4) world poses of the rods' bases
+    g_rel: torch.Tensor       # (..., R, S, 4, 4) poses relative to each rod's base
+    Y: torch.Tensor | None    # (..., R, K, 6, m) base-frame Jacobian increments of each step
+    T_free: torch.Tensor | None   # (..., F, 6, 6) body Jacobians of the free joints w.r.t. their q_pose
     e: torch.Tensor           # (..., n_c) closure error (eq. 13)
     A: torch.Tensor | None    # (..., n_c, n) constraint Jacobian (eq. 14)
+    base_jacobians: list | None = None   # per rod: body Jacobian (..., 6, n) of its base, None if fixed
 
 
-class ClosedChainModel:
-    """GVS statics of the two-arm co-manipulative platform. Build it with :func:`ccrlib.make_platform`.
+def _pose(rotation, position, rotation_vector=None) -> torch.Tensor:
+    """(4, 4) pose from rotation rows (or a rotation vector [rad]) and a position [m]."""
+    if rotation_vector is not None:
+        g = exp_se3(torch.tensor([*rotation_vector, 0.0, 0.0, 0.0], dtype=_F64))
+    else:
+        g = torch.eye(4, dtype=_F64)
+        g[:3, :3] = torch.tensor(rotation, dtype=_F64)
+    g[:3, 3] = torch.tensor(position, dtype=_F64)
+    return g
 
-    Attributes: ``params`` (:class:`PlatformParameters`), ``n`` generalised coordinates, ``n_c``
-    constraint equations, ``n_u = 4`` inputs [N], ``K`` (n, n) generalised stiffness, ``slices``
-    (name -> slice of q), ``marker_names`` (one per marker: ``2 * len(params.marker_stations)``,
-    CR1's in the order of the stations, then CR2's).
 
-    Inputs: q (..., n), u (..., 4) and lam (..., n_c) broadcast against each other (batch shapes
+def _is_identity(g: torch.Tensor) -> bool:
+    return bool(torch.equal(g, torch.eye(4, dtype=_F64)))
+
+
+class ChainModel:
+    """GVS statics of a platform description. Build it with :func:`ccrlib.load_platform` or
+    :func:`ccrlib.make_platform` (the paper's platform).
+
+    Attributes: ``description``; ``params`` (the paper platform's :class:`PlatformParameters`, None for
+    other descriptions); ``n`` generalised coordinates, ``n_c`` constraint equations, ``n_u`` inputs,
+    ``input_names``, ``input_ranges`` (n_u, 2); ``rod_names``, ``station_names``, ``marker_names`` (the
+    description's markers, in order), ``tendon_names``; ``K`` (n, n) generalised stiffness; ``slices``
+    (rod name -> its strain coordinates in q; ``"<rod>.pose"`` -> a free joint's six, and ``"pose"``
+    when there is exactly one free joint); ``bases_of_rods`` (rod name -> StrainBasis); ``tips`` (the
+    tip station index of every rod).
+
+    Inputs: q (..., n), u (..., n_u) and lam (..., n_c) broadcast against each other (batch shapes
     that do not are a ValueError naming them). An empty batch (a zero in the batch shape) gives
     empty results of the shapes a non-empty batch would have.
     """
 
-    n_u = 4
+    batch_block = BATCH_BLOCK
 
-    def __init__(self, params: PlatformParameters):
-        p = self.params = params
-        arm = RodSection(p.arm_length, p.arm_diameter, p.arm_youngs_modulus, p.arm_poisson_ratio, p.arm_density)
-        obj = RodSection(p.object_length, p.object_diameter, p.object_youngs_modulus,
-                         p.object_poisson_ratio, p.object_density)
-        self.arm_basis = bending_basis(p.arm_length, p.arm_order, p.torsion)
-        self.object_basis = bending_basis(p.object_length, p.object_order, p.torsion)
-        marker_xbar = tuple(x / p.arm_length for x in p.marker_stations)
-        arm_grid = quadrature_grid(p.n_gauss, marker_xbar)
-        self.stack = RodStack([arm, arm, obj], [self.arm_basis, self.arm_basis, self.object_basis],
-                              [arm_grid, arm_grid, quadrature_grid(p.n_gauss)], p.zanna_order)
-        na, no = self.arm_basis.n, self.object_basis.n
-        self.n = 2 * na + no + 6
-        self.n_c = 12
-        self.slices = {"CR1": slice(0, na), "CR2": slice(na, 2 * na), "obj": slice(2 * na, 2 * na + no),
-                       "pose": slice(2 * na + no, self.n)}
+    def __init__(self, description: PlatformDescription, params=None):
+        d = self.description = description
+        self.params = params
+        self.name = d.name
+        self.rod_names = tuple(r.name for r in d.rods)
+        self.station_names = tuple(s.name for s in d.stations)
+        self.input_names = d.input_names
+        self.n_u = len(d.inputs)
+        self.input_ranges = torch.tensor([i.range for i in d.inputs], dtype=_F64).reshape(self.n_u, 2)
+        self.tendon_names = tuple(t.name for t in d.tendons)
+        self.marker_names = tuple(d.markers)
+        R = len(d.rods)
+        rod_index = {name: i for i, name in enumerate(self.rod_names)}
+
+        # Each rod's grid: Gauss nodes (per piece between tendon ends), its stations' X as extra stations.
+        sections, bases, grids = [], [], []
+        for rod in d.rods:
+            L = rod.section.length
+            extra = tuple(s.X / L for s in d.stations if s.rod == rod.name)
+            breaks = tuple(x / L for t in d.tendons if t.rod == rod.name for x in t.span)
+            sections.append(rod.section)
+            bases.append(StrainBasis(rod.orders, L))
+            grids.append(quadrature_grid(rod.n_gauss or d.n_gauss, extra, breaks))
+        self.stack = RodStack(sections, bases, grids, d.zanna_order)
+        self.bases_of_rods = dict(zip(self.rod_names, bases))
+        self.tips = tuple(self.stack.tip(r) for r in range(R))
+
+        # Coordinates: strains rod by rod, then six per free joint.
+        self.slices, start = {}, 0
+        for rod, b in zip(self.rod_names, bases):
+            self.slices[rod] = slice(start, start + b.n)
+            start += b.n
+        self.free_rods = tuple(r for r, rod in enumerate(d.rods) if rod.base == "free")
+        for r in self.free_rods:
+            self.slices[f"{self.rod_names[r]}.pose"] = slice(start, start + 6)
+            start += 6
+        if len(self.free_rods) == 1:
+            self.slices["pose"] = self.slices[f"{self.rod_names[self.free_rods[0]]}.pose"]
+        self.n = start
+        self.n_c = 6 * len(d.connections)
         m = self.stack.m
-        # Selection matrices: q_loc[r] = q @ sel[r].T ; a rod's own column block into the global q.
-        sel = torch.zeros(3, m, self.n, dtype=_F64)
-        for r, (key, nr) in enumerate((("CR1", na), ("CR2", na), ("obj", no))):
-            sel[r, :nr, self.slices[key]] = torch.eye(nr, dtype=_F64)
-        self._sel = sel
-        self._gather = sel.permute(2, 0, 1).reshape(self.n, 3 * m)      # q @ gather -> (3*m)
-        self._scatter = sel.reshape(3 * m, self.n)                         # (3*m) -> q-space
-        pose = torch.zeros(6, self.n, dtype=_F64)
-        pose[:, self.slices["pose"]] = torch.eye(6, dtype=_F64)
-        self._sel_pose = pose
-        # Bases: local x = world +z for both; each arm's local y points at the other arm.
-        b1 = torch.tensor([[0, 1, 0, 0], [0, 0, 1, 0], [1, 0, 0, 0], [0, 0, 0, 1]], dtype=_F64)
-        b2 = torch.tensor([[0, -1, 0, p.base_separation], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]],
-                          dtype=_F64)
-        self.arm_bases = torch.stack([b1, b2])                                # (2, 4, 4)
-        self.connection_offset = rotation_y(math.pi)                          # CR2 tip -> object tip
-        self._ad_inv_offset = Ad_inv(self.connection_offset)
-        self.gravity_vector = torch.tensor([0.0, 0.0, -p.gravity], dtype=_F64)
-        phi = torch.arange(4, dtype=_F64) * (math.pi / 2)
-        offsets = p.tendon_offset * torch.stack([torch.zeros(4, dtype=_F64), torch.cos(phi), torch.sin(phi)], -1)
-        self.tendon_offsets = offsets.expand(2, 4, 3).clone()                 # (arm, tendon 0/90/180/270, 3)
+        sel = torch.zeros(R, m, self.n, dtype=_F64)
+        for r, (rod, b) in enumerate(zip(self.rod_names, bases)):
+            sel[r, :b.n, self.slices[rod]] = torch.eye(b.n, dtype=_F64)
+        self.selection = sel                                                     # (R, m, n)
+        self._gather = sel.permute(2, 0, 1).reshape(self.n, R * m)              # q @ gather -> (R*m)
+        self._scatter = sel.reshape(R * m, self.n)                               # (R*m) -> q-space
+        self._pose_idx = torch.tensor([i for r in self.free_rods
+                                       for i in range(*self.slices[f"{self.rod_names[r]}.pose"].indices(self.n))],
+                                      dtype=torch.long)
+        self._sel_free = []                                                      # per free joint (6, n)
+        for r in self.free_rods:
+            s = torch.zeros(6, self.n, dtype=_F64)
+            s[:, self.slices[f"{self.rod_names[r]}.pose"]] = torch.eye(6, dtype=_F64)
+            self._sel_free.append(s)
+
+        # Bases: fixed world poses, free joints, or a parent station and an offset.
+        self._base_kind, self._base_pose, self._base_parent = [], [], []
+        for rod in d.rods:
+            pose = _pose(rod.base_rotation, rod.base_position, rod.base_rotation_vector)
+            if rod.base in ("world", "free"):
+                self._base_kind.append(rod.base)
+                self._base_parent.append(None)
+            else:
+                self._base_kind.append("station")
+                self._base_parent.append(self.station_index(rod.base))
+            self._base_pose.append(pose)
+        self._fixed_bases = {r: self._base_pose[r] for r in range(R) if self._base_kind[r] == "world"}
+
+        # Connections: the two ends' (rod, station, offset) each.
+        self._ends_a = [self._end(c.a) for c in d.connections]
+        self._ends_b = [self._end(c.b) for c in d.connections]
+
+        self.gravity_vector = torch.tensor([0.0, 0.0, -d.gravity], dtype=_F64)
         self.K = self._scatter.T @ torch.block_diag(*self.stack.stiffness()) @ self._scatter
-        # With bending-only arm bases (no torsion, extension or shear) the tendon tangent in the
-        # section frame is exactly the backbone tangent, so the tendon forces do not depend on q
-        # (with k_x = 0, gamma = e_x and a constant offset d, k x d has only an x component, so
-        # SoRoSim's cable tangent (k x d + gamma) / |k x d + gamma| is e_x); otherwise they are
-        # evaluated at each q.
-        o = self.arm_basis.orders
-        self.constant_actuation = o[0] is None and all(x is None for x in o[3:])
+
+        # Tendons: rod, section offset, quadrature weights restricted to the span, driving input, sign.
+        T = len(d.tendons)
+        self._tendon_rod = torch.tensor([rod_index[t.rod] for t in d.tendons], dtype=torch.long)
+        self._tendon_offsets = torch.tensor([t.offset for t in d.tendons], dtype=_F64).reshape(T, 3)
+        w = torch.zeros(T, self.stack.S, dtype=_F64)
+        for j, t in enumerate(d.tendons):
+            r = rod_index[t.rod]
+            xs, ws = self.stack.grids[r]
+            L = d.rods[r].section.length
+            inside = (xs >= t.span[0] / L - 1e-12) & (xs <= t.span[1] / L + 1e-12)
+            w[j, :len(xs)] = torch.as_tensor(ws * inside * L)
+        self._tendon_weights = w
+        self._tendon_input = torch.tensor([self.input_names.index(t.input) for t in d.tendons], dtype=torch.long)
+        self._tendon_sign = torch.tensor([t.sign for t in d.tendons], dtype=_F64)
+        # Point loads: station, and which input drives each of the six wrench components (world frame).
+        self._loads = []
+        for p in d.point_loads:
+            comps = [(k, self.input_names.index(c)) for k, c in enumerate(p.moment + p.force) if c is not None]
+            self._loads.append((self._end(p.station), comps))
+
+        # With bending-only bases (no torsion, extension or shear) on every rod that carries a tendon,
+        # the tendon tangent in the section frame is exactly the backbone tangent, so the tendon
+        # forces do not depend on q (with k_x = 0, gamma = e_x and a constant offset d, k x d has only
+        # an x component, so SoRoSim's cable tangent (k x d + gamma) / |k x d + gamma| is e_x);
+        # otherwise they are evaluated at each q. Point loads always depend on q.
+        tendon_bases = [bases[rod_index[t.rod]].orders for t in d.tendons]
+        self.constant_actuation = not self._loads and all(o[0] is None and all(x is None for x in o[3:])
+                                                          for o in tendon_bases)
         self._tendon_forces0 = self._tendon_forces(torch.zeros(self.n, dtype=_F64))
-        self.marker_names = marker_names(len(p.marker_stations))
+        self._marker_ends = [self.station_index(s) for s in self.marker_names]
+        self._marker_offsets = [self._end(s)[2] for s in self.marker_names]
         self.fast_single_input = True      # traced single-input path of residual() and the solvers
         self._traces: dict = {}
-        self._marker_idx = [self.stack.station(ARM1, x) for x in marker_xbar]
-        self._tip = [self.stack.tip(r) for r in range(3)]
-        self._rods = [ARM1, ARM2, OBJ]
 
     def __repr__(self) -> str:
-        p = self.params
-        return (f"ClosedChainModel(n={self.n}, n_c={self.n_c}, arm_order={p.arm_order}, "
-                f"object_order={p.object_order}, torsion={p.torsion}, n_gauss={p.n_gauss})")
+        return (f"ChainModel({self.name!r}, n={self.n}, n_c={self.n_c}, n_u={self.n_u}, rods={list(self.rod_names)})")
+
+    # -- names ----------------------------------------------------------------------------------
+    def station_index(self, name: str) -> tuple[int, int]:
+        """(rod index, station index in the rod's grid) of a named station."""
+        if name not in self.station_names:
+            raise KeyError(f"no station {name!r}; stations: {list(self.station_names)}")
+        s = self.description.station(name)
+        r = self.rod_names.index(s.rod)
+        return r, self.stack.station(r, s.X / self.description.rods[r].section.length)
+
+    def _end(self, name: str):
+        """(rod, station, offset pose or None) of a named station."""
+        s = self.description.station(name)
+        r, i = self.station_index(name)
+        off = _pose(s.rotation, s.position, s.rotation_vector)
+        return r, i, None if _is_identity(off) else off
 
     # -- input checks ---------------------------------------------------------------------------
-    def _as_q(self, q, name: str = "q") -> torch.Tensor:
+    def check_q(self, q, name: str = "q") -> torch.Tensor:
+        """q as a float64 tensor (..., n); a ValueError naming ``name`` for a wrong shape, NaN or inf."""
         q = torch.as_tensor(q, dtype=_F64)
         if q.ndim == 0 or q.shape[-1] != self.n:
             raise ValueError(f"{name} must have shape (..., {self.n}), got {tuple(q.shape)}")
@@ -145,16 +236,27 @@ class ClosedChainModel:
             raise ValueError(f"{name} contains NaN or infinite values")
         return q
 
-    def _as_u(self, u) -> torch.Tensor:
+    def check_u(self, u, name: str = "u") -> torch.Tensor:
+        """u as a float64 tensor (..., n_u) [inputs' units]; a ValueError for a wrong shape, NaN or inf."""
         u = torch.as_tensor(u, dtype=_F64)
         if u.ndim == 0 or u.shape[-1] != self.n_u:
-            raise ValueError(f"u must have shape (..., {self.n_u}), got {tuple(u.shape)}")
+            raise ValueError(f"{name} must have shape (..., {self.n_u}) (inputs {list(self.input_names)}), "
+                             f"got {tuple(u.shape)}")
         if not torch.isfinite(u).all():
-            raise ValueError("u contains NaN or infinite values")
+            raise ValueError(f"{name} contains NaN or infinite values")
         return u
 
+    def check_lam(self, lam, name: str = "lam") -> torch.Tensor:
+        """lambda as a float64 tensor (..., n_c); a ValueError for a wrong shape, NaN or inf."""
+        lam = torch.as_tensor(lam, dtype=_F64)
+        if lam.ndim == 0 or lam.shape[-1] != self.n_c:
+            raise ValueError(f"{name} must have shape (..., {self.n_c}), got {tuple(lam.shape)}")
+        if not torch.isfinite(lam).all():
+            raise ValueError(f"{name} contains NaN or infinite values")
+        return lam
+
     @staticmethod
-    def _batch(**xs: torch.Tensor) -> tuple:
+    def batch_shape(**xs: torch.Tensor) -> tuple:
         """The common batch shape of inputs (..., k), broadcast; a ValueError naming them if there is none."""
         shapes = [tuple(x.shape[:-1]) for x in xs.values()]
         try:
@@ -167,77 +269,133 @@ class ClosedChainModel:
 
     # -- kinematics -----------------------------------------------------------------------------
     def local_coordinates(self, q: torch.Tensor) -> torch.Tensor:
-        """Each rod's own coordinates, zero padded. (..., n) -> (..., 3, m)."""
-        return (q @ self._gather).reshape(*q.shape[:-1], 3, self.stack.m)
+        """Each rod's own coordinates, zero padded. (..., n) -> (..., R, m)."""
+        return (q @ self._gather).reshape(*q.shape[:-1], self.stack.R, self.stack.m)
 
     def state(self, q, jacobian: bool = True) -> ChainState:
         """Poses, Jacobians and the closure of the chain at q (batched). See :class:`ChainState`."""
-        q = self._as_q(q)
+        q = self.check_q(q)
         if q.numel() == 0:
             # The shapes of one sample's state, with the (empty) batch dimensions of q.
-            one = self._state(torch.zeros(1, self.n, dtype=_F64), jacobian)
-            fields = {k: None if v is None else v.new_empty((*q.shape[:-1], *v.shape[1:]))
+            one = self.state_block(torch.zeros(1, self.n, dtype=_F64), jacobian)
+            fields = {k: None if v is None or isinstance(v, list) else v.new_empty((*q.shape[:-1], *v.shape[1:]))
                       for k, v in vars(one).items()}
             return ChainState(**{**fields, "q": q})
-        return self._state(q, jacobian)
+        return self.state_block(q, jacobian)
 
-    def _state(self, q: torch.Tensor, jacobian: bool = True) -> ChainState:
+    def state_block(self, q: torch.Tensor, jacobian: bool = True) -> ChainState:
+        """:meth:`state` without checks (contract kernel). q (..., n) float64."""
         q_loc = self.local_coordinates(q)
-        g_rel, Y, g_obj0, T_pose = self.stack.poses_and_increments(q_loc, jacobian, q[..., self.slices["pose"]])
         lead = q.shape[:-1]
-        bases = torch.cat([self.arm_bases.expand(*lead, 2, 4, 4), g_obj0[..., None, :, :]], dim=-3)
-        tips_rel = g_rel[..., self._rods, self._tip, :, :]                     # (..., 3, 4, 4)
-        tips = bases @ tips_rel
-        # Connection 1: A = CR1 tip, B = object base. Connection 2: A = CR2 tip R_y(pi), B = object tip.
-        gA = torch.stack([tips[..., ARM1, :, :], tips[..., ARM2, :, :] @ self.connection_offset], dim=-3)
-        gB = torch.stack([g_obj0, tips[..., OBJ, :, :]], dim=-3)
+        if self.free_rods:
+            twists = q[..., self._pose_idx].reshape(*lead, len(self.free_rods), 6)
+            g_rel, Y, E_free, T_free = self.stack.poses_and_increments(q_loc, jacobian, twists)
+        else:
+            (g_rel, Y), E_free, T_free = self.stack.poses_and_increments(q_loc, jacobian), None, None
+        bases, J_base = [], []
+        for r, kind in enumerate(self._base_kind):
+            if kind == "world":
+                bases.append(self._fixed_bases[r].expand(*lead, 4, 4))
+                J_base.append(None)
+            elif kind == "free":
+                f = self.free_rods.index(r)
+                bases.append(E_free[..., f, :, :])
+                J_base.append(None if T_free is None else T_free[..., f, :, :] @ self._sel_free[f])
+            else:
+                pr, ps = self._base_parent[r]
+                off = self._base_pose[r]
+                bases.append(bases[pr] @ g_rel[..., pr, ps, :, :] @ off)
+                if jacobian:
+                    J_base.append(torch.einsum("ij,...jn->...in", Ad_inv(off),
+                                               self._station_jacobian(g_rel, Y, J_base, pr, ps)))
+                else:
+                    J_base.append(None)
+        bases = torch.stack(bases, dim=-3)
+        if not self.n_c:
+            e = q.new_zeros((*lead, 0))
+            A = q.new_zeros((*lead, 0, self.n)) if jacobian else None
+            return ChainState(q, q_loc, bases, g_rel, Y, T_free, e, A, J_base if jacobian else None)
+        gA = torch.stack([self._end_pose(bases, g_rel, end) for end in self._ends_a], dim=-3)
+        gB = torch.stack([self._end_pose(bases, g_rel, end) for end in self._ends_b], dim=-3)
         gBA = inv_se3(gB) @ gA
-        e = log_se3(gBA).reshape(*lead, 12)
+        e = log_se3(gBA).reshape(*lead, self.n_c)
         if not jacobian:
             return ChainState(q, q_loc, bases, g_rel, None, None, e, None)
-        # Body Jacobians of the rod tips w.r.t. their own coordinates, Ad_{g_tip}^-1 sum_k Y_k,
-        # placed in the columns of q; the object's also moves with its free joint.
         # (Products with constant matrices are written so that torch folds them into one matrix
         # product over the batch, rather than a batched product of many small matrices.)
-        J_tip = torch.einsum("...rim,rmn->...rin", Ad_inv_apply(tips_rel, Y.sum(-3)), self._sel)  # (..., 3, 6, n)
-        JB1 = T_pose @ self._sel_pose
-        JA = torch.stack([J_tip[..., ARM1, :, :], torch.einsum("ij,...jn->...in", self._ad_inv_offset,
-                                                               J_tip[..., ARM2, :, :])], dim=-3)
-        JB = torch.stack([JB1, J_tip[..., OBJ, :, :] + (Ad_inv(tips_rel[..., OBJ, :, :]) @ T_pose) @ self._sel_pose],
-                         dim=-3)
-        A = (Ad(gBA) @ JA - JB).reshape(*lead, 12, self.n)
-        return ChainState(q, q_loc, bases, g_rel, Y, T_pose, e, A)
+        JA = torch.stack([self._end_jacobian(g_rel, Y, J_base, end) for end in self._ends_a], dim=-3)
+        JB = torch.stack([self._end_jacobian(g_rel, Y, J_base, end) for end in self._ends_b], dim=-3)
+        A = (Ad(gBA) @ JA - JB).reshape(*lead, self.n_c, self.n)
+        return ChainState(q, q_loc, bases, g_rel, Y, T_free, e, A, J_base)
+
+    @staticmethod
+    def _end_pose(bases, g_rel, end) -> torch.Tensor:
+        r, s, off = end
+        g = bases[..., r, :, :] if s == 0 else bases[..., r, :, :] @ g_rel[..., r, s, :, :]
+        return g if off is None else g @ off
+
+    def _station_jacobian(self, g_rel, Y, J_base, r: int, s: int) -> torch.Tensor:
+        """Body Jacobian (..., 6, n) of station s of rod r (no offset): its own strains' part
+        ``Ad_{g_s}^-1 sum_{k<s} Y_k`` in the rod's columns, plus the base's motion, moved to the station."""
+        Jb = J_base[r]
+        if s == 0:
+            return Jb if Jb is not None else g_rel.new_zeros((*g_rel.shape[:-4], 6, self.n))
+        g = g_rel[..., r, s, :, :]
+        J = torch.einsum("...im,mn->...in", Ad_inv_apply(g, Y[..., r, :s, :, :].sum(-3)), self.selection[r])
+        return J if Jb is None else J + Ad_inv(g) @ Jb
+
+    def _end_jacobian(self, g_rel, Y, J_base, end) -> torch.Tensor:
+        r, s, off = end
+        J = self._station_jacobian(g_rel, Y, J_base, r, s)
+        return J if off is None else torch.einsum("ij,...jn->...in", Ad_inv(off), J)
 
     def jacobian_at(self, st: ChainState, rod: int, station: int) -> torch.Tensor:
         """Body Jacobian of one station of one rod w.r.t. all of q (eq. 5). Returns (..., 6, n)."""
-        Js = st.Y[..., rod, :station, :, :].sum(-3)
-        J = Ad_inv_apply(st.g_rel[..., rod, station, :, :], Js) @ self._sel[rod]
-        if rod == OBJ:
-            J = J + Ad_inv(st.g_rel[..., OBJ, station, :, :]) @ st.T_pose @ self._sel_pose
-        return J
+        return self._station_jacobian(st.g_rel, st.Y, st.base_jacobians, rod, station)
+
+    def station_jacobian(self, q, name: str) -> torch.Tensor:
+        """Body Jacobian (..., 6, n) of a named station's frame (its offset included) w.r.t. q."""
+        st = self.state(q)
+        return self._end_jacobian(st.g_rel, st.Y, st.base_jacobians, self._end(name))
 
     def poses(self, q) -> torch.Tensor:
-        """World poses of every station of every rod. (..., n) -> (..., 3, S, 4, 4)."""
+        """World poses of every station of every rod. (..., n) -> (..., R, S, 4, 4)."""
         return self.state(q, jacobian=False).g
 
+    def frame(self, q, name: str) -> torch.Tensor:
+        """World pose of a named station's frame (its offset included). (..., n) -> (..., 4, 4)."""
+        st = self.state(q, jacobian=False)
+        return self._end_pose(st.bases, st.g_rel, self._end(name))
+
     def markers(self, q) -> torch.Tensor:
-        """World positions of the markers [m], named by ``marker_names``: CR1's at the marker stations
-        (``params.marker_stations``, in their order), then CR2's. (..., n) -> (..., M, 3), M =
-        ``2 * len(marker_stations)`` (8 for the platform's four stations)."""
-        q = self._as_q(q)
+        """World positions [m] of the description's marker stations, in its order (``marker_names``).
+        (..., n) -> (..., M, 3); for the paper's platform CR1_M1..M4, CR2_M1..M4 (M = 8)."""
+        q = self.check_q(q)
         M = len(self.marker_names)
         if q.numel() == 0:
             return q.new_empty((*q.shape[:-1], M, 3))
-        g_rel, _ = self.stack.poses_and_increments(self.local_coordinates(q), jacobian=False)
-        p = (self.arm_bases[:, None] @ g_rel[..., :2, self._marker_idx, :, :])[..., :3, 3]
-        return p.reshape(*q.shape[:-1], M, 3)
+        return self.marker_positions(self.state_block(q, jacobian=False))
+
+    def marker_positions(self, st: ChainState) -> torch.Tensor:
+        """Marker positions [m] from a state (contract kernel). Returns (..., M, 3)."""
+        if not self.marker_names:
+            return st.q.new_empty((*st.q.shape[:-1], 0, 3))
+        rods = [r for r, _ in self._marker_ends]
+        if all(o is None for o in self._marker_offsets) and all(r in self._fixed_bases for r in rods):
+            # Fixed bases (the paper's arms): one product of the constant base poses with the stations.
+            idx_r = torch.tensor(rods)
+            idx_s = torch.tensor([s for _, s in self._marker_ends])
+            base = torch.stack([self._fixed_bases[r] for r in rods])
+            return (base @ st.g_rel[..., idx_r, idx_s, :, :])[..., :3, 3]
+        return torch.stack([self._end_pose(st.bases, st.g_rel, self._end(s))[..., :3, 3]
+                            for s in self.marker_names], dim=-2)
 
     def closure_error(self, q) -> torch.Tensor:
-        """e(q) = [log(g_B1^-1 g_A1); log(g_B2^-1 g_A2)] (eqs. 11-13). (..., n) -> (..., 12)."""
+        """e(q) = [log(g_b1^-1 g_a1); ...] (eqs. 11-13). (..., n) -> (..., n_c)."""
         return self.state(q, jacobian=False).e
 
     def constraint_jacobian(self, q) -> torch.Tensor:
-        """A(q) = Ad_{g_BA} J_A - J_B per connection (eq. 14). (..., n) -> (..., 12, n)."""
+        """A(q) = Ad_{g_ba} J_a - J_b per connection (eq. 14). (..., n) -> (..., n_c, n)."""
         return self.state(q).A
 
     # -- statics --------------------------------------------------------------------------------
@@ -248,84 +406,119 @@ class ClosedChainModel:
             raise ValueError("gravity_force needs a state with Jacobians: state(q), not state(q, jacobian=False)")
         if st.q.numel() == 0:
             return st.q.new_empty(st.q.shape)
-        return self._gravity_force(st)
+        return self.gravity_block(st)
 
-    def _gravity_force(self, st: ChainState) -> torch.Tensor:
-        grav_base = st.bases[..., :3, :3].transpose(-1, -2) @ self.gravity_vector   # (..., 3, 3)
+    def gravity_block(self, st: ChainState) -> torch.Tensor:
+        """:meth:`gravity_force` without checks (contract kernel)."""
+        grav_base = st.bases[..., :3, :3].transpose(-1, -2) @ self.gravity_vector   # (..., R, 3)
         f_loc = self.stack.gravity_local(st.g_rel, st.Y, grav_base)
         F = f_loc.reshape(*f_loc.shape[:-2], -1) @ self._scatter
-        # The free joint carries the object's whole weight: the wrench about the object's base,
-        # in its base frame, mapped by the free joint's Jacobian T(-q_pose).
-        w = self.stack.weights[OBJ] * self.stack.rho_area[OBJ]               # (S,) [kg]
-        f_base = grav_base[..., OBJ, :]
-        c = (w[:, None] * st.g_rel[..., OBJ, :, :3, 3]).sum(-2)               # first mass moment
-        wrench = torch.cat([torch.linalg.cross(c, f_base, dim=-1), w.sum() * f_base], dim=-1)
-        return F + ((st.T_pose.transpose(-1, -2) @ wrench[..., None])[..., 0]) @ self._sel_pose
+        # A rod on a moving base (a free joint, another rod's station) also loads the base with its
+        # whole weight: the wrench about the base, in the base frame, mapped by the base's Jacobian.
+        for r, kind in enumerate(self._base_kind):
+            if kind == "world":
+                continue
+            w = self.stack.weights[r] * self.stack.rho_area[r]                  # (S,) [kg]
+            f_base = grav_base[..., r, :]
+            c = (w[:, None] * st.g_rel[..., r, :, :3, 3]).sum(-2)               # first mass moment
+            wrench = torch.cat([torch.linalg.cross(c, f_base, dim=-1), w.sum() * f_base], dim=-1)
+            if kind == "free":
+                f = self.free_rods.index(r)
+                F = F + ((st.T_free[..., f, :, :].transpose(-1, -2) @ wrench[..., None])[..., 0]) @ self._sel_free[f]
+            else:
+                F = F + (st.base_jacobians[r].transpose(-1, -2) @ wrench[..., None])[..., 0]
+        return F
 
     def tendon_geometry(self, q):
-        """Lengths of the eight tendons and their generalised forces per unit tension.
-
-        Returns lengths (..., 2, 4) [m] and forces (..., 2, 4, n), tendons ordered per arm at
-        0, 90, 180, 270 deg (section offsets r_t (0, cos phi, sin phi); see the module docstring).
-        """
-        q = self._as_q(q)
+        """Lengths of the tendons and their generalised forces per unit tension, in the description's
+        order (``tendon_names``). Returns lengths (..., T) [m] and forces (..., T, n)."""
+        q = self.check_q(q)
+        T = len(self.tendon_names)
         if q.numel() == 0:
-            return q.new_empty((*q.shape[:-1], 2, 4)), q.new_empty((*q.shape[:-1], 2, 4, self.n))
-        lengths, _ = self.stack.tendon_geometry(self.local_coordinates(q), self.tendon_offsets, slice(0, 2))
-        return lengths, self._tendon_forces(q).reshape(*q.shape[:-1], 2, 4, self.n)
+            return q.new_empty((*q.shape[:-1], T)), q.new_empty((*q.shape[:-1], T, self.n))
+        lengths, b = self.stack.tendon_geometry_of(self.local_coordinates(q), self._tendon_rod,
+                                                   self._tendon_offsets, self._tendon_weights)
+        return lengths, torch.einsum("...tm,tmn->...tn", b, self.selection[self._tendon_rod])
 
     def tendon_lengths(self, q) -> torch.Tensor:
-        """Lengths of the eight tendons along their routing [m]. (..., n) -> (..., 2, 4)."""
+        """Lengths of the tendons along their routing [m]. (..., n) -> (..., T)."""
         return self.tendon_geometry(q)[0]
 
     def actuation_matrix(self, q, u) -> torch.Tensor:
-        """B_q(q) for the antagonistic-pair inputs (eq. 8), so that tau = B_q u. Returns (..., n, 4).
+        """B_q(q) for the inputs (eq. 8), so that tau = B_q u. Returns (..., n, n_u).
 
-        Input k pulls tendon 0 (or 90) deg with tension u_k when u_k >= 0 and the opposite tendon with
-        |u_k| when u_k < 0; column k is that tendon's force per unit tension, times the sign of u_k.
+        A tendon driven by input k with sign s carries tension max(s u_k, 0): column k sums s times the
+        force per unit tension of the tendons of input k that pull at this u (at u_k = 0, those with
+        s = +1). Point-load inputs contribute J^T of their unit wrench component.
         """
-        u = self._as_u(u)
-        _, b = self.tendon_geometry(q)
-        batch = self._batch(q=b[..., 0, 0, :], u=u)
+        q, u = self.check_q(q), self.check_u(u)
+        batch = self.batch_shape(q=q, u=u)
         if math.prod(batch) == 0:
             return u.new_empty((*batch, self.n, self.n_u))
-        pos = b[..., :, :2, :].reshape(*b.shape[:-3], 4, self.n)          # u1: CR1 0deg, u2: CR1 90deg, ...
-        neg = -b[..., :, 2:, :].reshape(*b.shape[:-3], 4, self.n)
-        return torch.where((u >= 0)[..., None], pos, neg).transpose(-1, -2)
+        _, b = self.tendon_geometry(q)                                              # (..., T, n)
+        uk = u[..., self._tendon_input]                                             # (..., T)
+        s = self._tendon_sign
+        on = (s * uk > 0) | ((uk == 0) & (s > 0))
+        coef = torch.where(on, s, torch.zeros_like(s))                              # (..., T)
+        onehot = torch.nn.functional.one_hot(self._tendon_input, self.n_u).to(_F64)  # (T, n_u)
+        B = torch.einsum("...tn,...t,tk->...nk", b, coef, onehot)
+        if self._loads:
+            st = self.state_block(q.expand(*batch, self.n))
+            for end, comps in self._loads:
+                JT = self._wrench_map(st, end)                                      # (..., n, 6)
+                for c, k in comps:
+                    B[..., k] = B[..., k] + JT[..., c]
+        return B
 
     def actuation_force(self, q, u) -> torch.Tensor:
-        """tau_a = B_q(q) u [N m or N]. (..., n), (..., 4) -> (..., n)."""
-        q, u = self._as_q(q), self._as_u(u)
-        batch = self._batch(q=q, u=u)
+        """tau_a = B_q(q) u [N m or N]. (..., n), (..., n_u) -> (..., n)."""
+        q, u = self.check_q(q), self.check_u(u)
+        batch = self.batch_shape(q=q, u=u)
         if math.prod(batch) == 0:
             return u.new_empty((*batch, self.n))
-        tau = self._actuation_force(q, u)
+        tau = self.actuation_block(q, u)
         # With constant tendon forces the result does not depend on q; it still has q's batch shape.
         return tau if tau.shape[:-1] == batch else tau.expand(*batch, self.n).clone()
 
     def _tendon_forces(self, q: torch.Tensor) -> torch.Tensor:
-        """Generalised forces per unit tension of the eight tendons, (..., 8, n): CR1 0, 90, 180,
-        270 deg, then CR2."""
-        _, b = self.stack.tendon_geometry(self.local_coordinates(q), self.tendon_offsets, slice(0, 2))
-        return torch.cat([b[..., 0, :, :] @ self._sel[ARM1], b[..., 1, :, :] @ self._sel[ARM2]], dim=-2)
+        """Generalised forces per unit tension of the tendons, (..., T, n)."""
+        _, b = self.stack.tendon_geometry_of(self.local_coordinates(q), self._tendon_rod, self._tendon_offsets,
+                                             self._tendon_weights)
+        return torch.einsum("...tm,tmn->...tn", b, self.selection[self._tendon_rod])
 
-    def _actuation_force(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def _wrench_map(self, st: ChainState, end) -> torch.Tensor:
+        """(..., n, 6): J^T of a station's body Jacobian times the map of a world wrench (moment about
+        the station; force) to the body frame, so that tau = map @ [m; f]."""
+        R = self._end_pose(st.bases, st.g_rel, end)[..., :3, :3]
+        J = self._end_jacobian(st.g_rel, st.Y, st.base_jacobians, end)                  # (..., 6, n)
+        Rt = R.transpose(-1, -2)
+        return torch.cat([J[..., :3, :].transpose(-1, -2) @ Rt, J[..., 3:, :].transpose(-1, -2) @ Rt], dim=-1)
+
+    def actuation_block(self, q: torch.Tensor, u: torch.Tensor, st: ChainState | None = None) -> torch.Tensor:
+        """B_q(q) u without checks (contract kernel): the input-driven generalised force, (..., n).
+        ``st``: the state at q with Jacobians, if computed (needed only for point loads)."""
         b = self._tendon_forces0 if self.constant_actuation else self._tendon_forces(q)
-        # Tension on the 0/90 deg tendon of each pair is relu(u), on the 180/270 deg one relu(-u);
-        # reorder (u1..u4 -> CR1 0/90, CR2 0/90) to the tendon order of _tendon_forces.
-        pos, neg = torch.relu(u), torch.relu(-u)
-        t = torch.cat([pos[..., :2], neg[..., :2], pos[..., 2:], neg[..., 2:]], dim=-1)   # (..., 8)
-        return (t[..., None, :] @ b)[..., 0, :]
+        t = torch.relu(u[..., self._tendon_input] * self._tendon_sign)              # tensions (..., T)
+        tau = (t[..., None, :] @ b)[..., 0, :]
+        if self._loads:
+            st = self.state_block(q) if st is None else st
+            for end, comps in self._loads:
+                JT = self._wrench_map(st, end)
+                w = torch.zeros(*u.shape[:-1], 6, dtype=_F64)
+                for c, k in comps:
+                    w[..., c] = u[..., k]
+                tau = tau + (JT @ w[..., None])[..., 0]
+        return tau
 
     def elastic_energy(self, q) -> torch.Tensor:
-        """Elastic energy of the three rods [J]. (..., n) -> (...)."""
-        q = self._as_q(q)
+        """Elastic energy of the rods [J]. (..., n) -> (...)."""
+        q = self.check_q(q)
         if q.numel() == 0:
             return q.new_empty(q.shape[:-1])
         return self.stack.elastic_energy(self.local_coordinates(q)).sum(-1)
 
     def gravitational_potential(self, q) -> torch.Tensor:
-        """V_g = -int rho A g . p dX over the three rods [J] (quadrature of eq. 9). (..., n) -> (...)."""
+        """V_g = -int rho A g . p dX over the rods [J] (quadrature of eq. 9). (..., n) -> (...)."""
         p = self.poses(q)[..., :3, 3]
         w = self.stack.weights * self.stack.rho_area[:, None]
         return -(w * (p @ self.gravity_vector)).sum((-1, -2))
@@ -334,47 +527,54 @@ class ClosedChainModel:
         """f = B_q u + F_g - K q, the unconstrained static imbalance (eq. 10). Returns (..., n).
 
         ``st``: the state at q, if already computed (``state(q)``); q is then not used."""
-        u = self._as_u(u)
+        u = self.check_u(u)
         if st is not None and st.Y is None:
             raise ValueError("generalized_force needs a state with Jacobians: state(q), not state(q, jacobian=False)")
-        q = self._as_q(q) if st is None else st.q
-        batch = self._batch(q=q, u=u)
+        q = self.check_q(q) if st is None else st.q
+        batch = self.batch_shape(q=q, u=u)
         if math.prod(batch) == 0:
             return u.new_empty((*batch, self.n))
-        st = self._state(q) if st is None else st
-        return self._generalized_force(st, u)
+        st = self.state_block(q) if st is None else st
+        return self.force_block(st, u)
 
-    def _generalized_force(self, st: ChainState, u: torch.Tensor) -> torch.Tensor:
-        return self._actuation_force(st.q, u) + self._gravity_force(st) - st.q @ self.K
+    def force_block(self, st: ChainState, u: torch.Tensor) -> torch.Tensor:
+        """f = B_q u + F_g - K q at a state, without checks (contract kernel). Returns (..., n)."""
+        return self.actuation_block(st.q, u, st) + self.gravity_block(st) - st.q @ self.K
 
     def projector(self, q) -> torch.Tensor:
         """P(q) = I - A^T (A A^T)^-1 A, the orthogonal projector onto null(A) (eq. 16). (..., n, n)."""
         A = self.constraint_jacobian(q)
         eye = torch.eye(self.n, dtype=_F64)
+        if not self.n_c:
+            return eye.expand(*A.shape[:-2], self.n, self.n).clone()
         return eye - A.transpose(-1, -2) @ torch.linalg.solve(A @ A.transpose(-1, -2), A)
 
-    def _project(self, A: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    def project(self, A: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        """P f = f - A^T (A A^T)^-1 A f, the projection of f onto null(A) (eq. 16) (contract kernel).
+        A (..., n_c, n), f (..., n) -> (..., n); with no constraints, f itself."""
+        if not self.n_c:
+            return f
         y = torch.linalg.solve(A @ A.transpose(-1, -2), (A @ f[..., None]))
         return f - (A.transpose(-1, -2) @ y)[..., 0]
 
     def projected_equilibrium(self, q, u) -> torch.Tensor:
-        """E_phys = P(q) [B_q u + F_g - K q] (eq. 17). (..., n), (..., 4) -> (..., n)."""
-        q, u = self._as_q(q), self._as_u(u)
-        batch = self._batch(q=q, u=u)
+        """E_phys = P(q) [B_q u + F_g - K q] (eq. 17). (..., n), (..., n_u) -> (..., n)."""
+        q, u = self.check_q(q), self.check_u(u)
+        batch = self.batch_shape(q=q, u=u)
         if math.prod(batch) == 0:
             return u.new_empty((*batch, self.n))
-        st = self._state(q)
-        return self._project(st.A, self._generalized_force(st, u))
+        st = self.state_block(q)
+        return self.project(st.A, self.force_block(st, u))
 
     def residual(self, q, u) -> torch.Tensor:
-        """The complete static residual E = [E_phys; e] (eq. 18). (..., n), (..., 4) -> (..., n + n_c)."""
-        q, u = self._as_q(q), self._as_u(u)
+        """The complete static residual E = [E_phys; e] (eq. 18). (..., n), (..., n_u) -> (..., n + n_c)."""
+        q, u = self.check_q(q), self.check_u(u)
         if self._single(q, u):
-            return self._traced("residual", self._residual_block, q, u)
-        batch = self._batch(q=q, u=u)
+            return self.traced("residual", self.residual_block, q, u)
+        batch = self.batch_shape(q=q, u=u)
         if math.prod(batch) == 0:
             return u.new_empty((*batch, self.n + self.n_c))
-        return self._residual(q, u)
+        return self.residual_batched(q, u)
 
     # -- single-input fast path -----------------------------------------------------------------
     def _single(self, *xs) -> bool:
@@ -382,13 +582,14 @@ class ClosedChainModel:
         return self.fast_single_input and xs[0].ndim <= 2 and xs[0].shape[0:1] in ((1,), (self.n,)) \
             and all(x.ndim == xs[0].ndim and (x.ndim == 1 or len(x) == 1) and not x.requires_grad for x in xs)
 
-    def _traced(self, key: str, fn, *args) -> torch.Tensor:
-        """Evaluate ``fn(*args)`` through a TorchScript trace of it, taken once per input shape.
+    def traced(self, key: str, fn, *args) -> torch.Tensor:
+        """Evaluate ``fn(*args)`` through a TorchScript trace of it, taken once per key and input shape
+        (contract kernel, for one input at a time; no autograd).
 
         One input pays about 2 ms of eager operator dispatch; the trace replays the same operations
         with far less overhead. It is taken with every branch of the angle switches evaluated
         (``lie.all_branches``), so it is valid for every input, and runs in inference mode; the
-        result is cloned out of it (identical values: tests/test_chain.py checks).
+        result is cloned out of it (identical values: tests/model/test_chain.py checks).
         """
         key = (key,) + tuple(a.shape for a in args)
         tr = self._traces.get(key)
@@ -401,41 +602,38 @@ class ClosedChainModel:
             out = tr(*args)
         return out.clone()
 
-    def _residual(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def residual_batched(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """E = [E_phys; e] without checks and without the traced path (contract kernel), in blocks of
+        ``batch_block`` samples. q (..., n), u (..., n_u) -> (..., n + n_c)."""
         batch = torch.broadcast_shapes(q.shape[:-1], u.shape[:-1])
-        if math.prod(batch) > _CHUNK:
+        if math.prod(batch) > self.batch_block:
             # Large batches in blocks: the intermediate tensors then stay cache-sized (about 20 %
             # faster on 2 cores for the 11^4 grid), and memory stays bounded.
+            c = self.batch_block
             qf, uf = q.expand(*batch, self.n).reshape(-1, self.n), u.expand(*batch, self.n_u).reshape(-1, self.n_u)
-            out = torch.cat([self._residual_block(qf[i:i + _CHUNK], uf[i:i + _CHUNK])
-                             for i in range(0, len(qf), _CHUNK)])
+            out = torch.cat([self.residual_block(qf[i:i + c], uf[i:i + c]) for i in range(0, len(qf), c)])
             return out.reshape(*batch, -1)
-        return self._residual_block(q, u)
+        return self.residual_block(q, u)
 
-    def _residual_block(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        st = self._state(q)
-        E_phys = self._project(st.A, self._generalized_force(st, u))
+    def residual_block(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """E = [E_phys; e] of one block, without checks (contract kernel). Returns (..., n + n_c)."""
+        st = self.state_block(q)
+        E_phys = self.project(st.A, self.force_block(st, u))
         return torch.cat([E_phys, st.e.expand(*E_phys.shape[:-1], self.n_c)], dim=-1)
 
     def kkt_residual(self, q, lam, u) -> torch.Tensor:
         """[K q - B_q u - F_g - A^T lambda; e(q)] (eq. 15 and closure). Returns (..., n + n_c)."""
-        lam = torch.as_tensor(lam, dtype=_F64)
-        if lam.ndim == 0 or lam.shape[-1] != self.n_c:
-            raise ValueError(f"lam must have shape (..., {self.n_c}), got {tuple(lam.shape)}")
-        if not torch.isfinite(lam).all():
-            raise ValueError("lam contains NaN or infinite values")
-        q, u = self._as_q(q), self._as_u(u)
-        batch = self._batch(q=q, lam=lam, u=u)
+        lam = self.check_lam(lam)
+        q, u = self.check_q(q), self.check_u(u)
+        batch = self.batch_shape(q=q, lam=lam, u=u)
         if math.prod(batch) == 0:
             return u.new_empty((*batch, self.n + self.n_c))
-        return self._kkt_residual(q, lam, u)
-
-    def _kkt_residual(self, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() or not self._single(q, lam, u):
-            return self._kkt_block(q, lam, u)
-        return self._traced("kkt", self._kkt_block, q, lam, u)
+            return self.kkt_block(q, lam, u)
+        return self.traced("kkt", self.kkt_block, q, lam, u)
 
-    def _kkt_block(self, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        st = self._state(q)
-        r = -self._generalized_force(st, u) - (st.A.transpose(-1, -2) @ lam[..., None])[..., 0]
+    def kkt_block(self, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """The KKT residual without checks (contract kernel; differentiable). Returns (..., n + n_c)."""
+        st = self.state_block(q)
+        r = -self.force_block(st, u) - (st.A.transpose(-1, -2) @ lam[..., None])[..., 0]
         return torch.cat([r, st.e.expand(*r.shape[:-1], self.n_c)], dim=-1)

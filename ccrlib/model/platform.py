@@ -11,7 +11,19 @@ import math
 import numbers
 from dataclasses import dataclass
 
-__all__ = ["PlatformParameters", "make_platform"]
+from .chain import ChainModel
+from .description import (
+    ConnectionSpec,
+    InputSpec,
+    PlatformDescription,
+    RodSpec,
+    StationSpec,
+    TendonSpec,
+    read_description,
+)
+from .rod import RodSection
+
+__all__ = ["PlatformParameters", "make_platform", "load_platform", "paper_description"]
 
 
 @dataclass(frozen=True)
@@ -19,7 +31,7 @@ class PlatformParameters:
     """Every number of the platform (paper, Sec. V-A) and of its GVS discretization (paper, Sec. IV-A).
 
     The marker stations are this study's choice (the paper gives none); frames and tendon layout are
-    stated in :mod:`ccrlib.model.chain`'s module docstring, the strain basis convention in :mod:`ccrlib.model.bases`.
+    stated in :func:`paper_description`, the strain basis convention in :mod:`ccrlib.model.bases`.
 
     Checked at construction, each error naming its field: lengths, diameters, Young's moduli, the
     base separation and the tendon offset must be positive, densities and gravity non-negative,
@@ -120,17 +132,81 @@ _POSITIVE_FIELDS = {
 }
 
 
+def paper_description(params: PlatformParameters | None = None) -> PlatformDescription:
+    """The paper's platform (Sec. V-A) with the discretization of Sec. IV-A, as a description.
+
+    Frames: CR1's base at (0, 0, 0) with local (x, y, z) = (W+z, W+x, W+y); CR2's base at
+    (base_separation, 0, 0) with (W+z, W-x, W-y), so each arm's local y points at the other arm and
+    bending about local z bows the arms towards each other. Tendon k of an arm sits at the section
+    offset r_t (0, cos phi_k, sin phi_k), phi_k = 0, 90, 180, 270 deg, runs the whole arm and ends at
+    its tip; input u1 pulls CR1's 0 deg tendon when positive and its 180 deg one when negative, u2
+    CR1's 90/270 deg pair, u3 and u4 CR2's. The object (Nitinol) sits on a free joint at its base.
+    Connections (both rigid): 1. CR1 tip = object base; 2. CR2 tip turned by R_y(pi) = object tip.
+    Markers CR1_M1..M4, CR2_M1..M4 at ``marker_stations`` on each arm.
+    """
+    p = PlatformParameters() if params is None else params
+    arm = RodSection(p.arm_length, p.arm_diameter, p.arm_youngs_modulus, p.arm_poisson_ratio, p.arm_density)
+    obj = RodSection(p.object_length, p.object_diameter, p.object_youngs_modulus, p.object_poisson_ratio,
+                     p.object_density)
+    tors = p.arm_order if p.torsion else None
+    arm_orders = (tors, p.arm_order, p.arm_order, None, None, None)
+    obj_orders = (p.object_order if p.torsion else None, p.object_order, p.object_order, None, None, None)
+    r1 = ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (1.0, 0.0, 0.0))
+    r2 = ((0.0, -1.0, 0.0), (0.0, 0.0, -1.0), (1.0, 0.0, 0.0))
+    rods = (RodSpec("CR1", arm, arm_orders, "world", r1, (0.0, 0.0, 0.0)),
+            RodSpec("CR2", arm, arm_orders, "world", r2, (p.base_separation, 0.0, 0.0)),
+            RodSpec("obj", obj, obj_orders, "free"))
+    stations, markers = [], []
+    for a in (1, 2):
+        for i, x in enumerate(p.marker_stations, start=1):
+            stations.append(StationSpec(f"CR{a}_M{i}", f"CR{a}", x))
+            markers.append(f"CR{a}_M{i}")
+    stations += [StationSpec("CR1_tip", "CR1", p.arm_length),
+                 StationSpec("CR2_tip", "CR2", p.arm_length, rotation_vector=(0.0, math.pi, 0.0)),
+                 StationSpec("obj_base", "obj", 0.0), StationSpec("obj_tip", "obj", p.object_length)]
+    angles = [k * (math.pi / 2) for k in range(4)]
+    tendons = []
+    for a, (u_a, u_b) in ((1, ("u1", "u2")), (2, ("u3", "u4"))):
+        for k, (inp, sign) in enumerate(((u_a, 1.0), (u_b, 1.0), (u_a, -1.0), (u_b, -1.0))):
+            off = (0.0, p.tendon_offset * math.cos(angles[k]), p.tendon_offset * math.sin(angles[k]))
+            tendons.append(TendonSpec(f"CR{a}_T{90 * k}", f"CR{a}", off, (0.0, p.arm_length), inp, sign))
+    inputs = tuple(InputSpec(f"u{k}", "N", (-5.0, 5.0)) for k in range(1, 5))
+    connections = (ConnectionSpec("C1", "CR1_tip", "obj_base"), ConnectionSpec("C2", "CR2_tip", "obj_tip"))
+    return PlatformDescription("paper_ccr", rods, tuple(stations), tuple(tendons), connections, (), inputs,
+                               tuple(markers), p.gravity, p.n_gauss, p.zanna_order, "arch",
+                               tuple(sorted(dataclasses.asdict(p).items())))
+
+
 def make_platform(**overrides):
-    """The closed-chain model of the platform, with keyword overrides of :class:`PlatformParameters`.
+    """The closed-chain model of the paper's platform, with keyword overrides of :class:`PlatformParameters`.
 
     Example: ``make_platform()`` is the paper's 16-coordinate model; ``make_platform(arm_order=3,
     object_order=2)`` a finer one; ``make_platform(arm_density=0.0, object_density=0.0)`` removes
-    gravity's load. An unknown keyword raises ``TypeError`` naming it.
+    gravity's load. An unknown keyword raises ``TypeError`` naming it. The same platform is shipped as
+    the description ``ccrlib/platforms/paper_ccr.toml`` (``load_platform("paper_ccr")``).
     """
-    from .chain import ClosedChainModel
-
     known = {f.name for f in dataclasses.fields(PlatformParameters)}
     unknown = sorted(set(overrides) - known)
     if unknown:
         raise TypeError(f"make_platform() got unknown parameter(s) {unknown}; known: {sorted(known)}")
-    return ClosedChainModel(PlatformParameters(**overrides))
+    params = PlatformParameters(**overrides)
+    return ChainModel(paper_description(params), params)
+
+
+def load_platform(name_or_path, **overrides) -> ChainModel:
+    """The model of a platform description: a shipped one by name (``"paper_ccr"``, the files of
+    ``ccrlib/platforms/``) or a path to a TOML file. ``overrides`` replace entries of the file's
+    ``[parameters]`` table (an unknown one is a TypeError naming it). An invalid description raises
+    :class:`~ccrlib.model.description.DescriptionError` naming the entry.
+
+    The shipped ``paper_ccr`` gives the same model as :func:`make_platform` (its parameters are
+    PlatformParameters' names), and its ``params`` is then set too.
+    """
+    desc = read_description(name_or_path, **overrides)
+    params = None
+    if desc.name == "paper_ccr":
+        fields = {f.name for f in dataclasses.fields(PlatformParameters)}
+        params = PlatformParameters(**{k: v for k, v in desc.parameters if k in fields})
+        if paper_description(params) != desc:
+            params = None            # an edited copy: not the paper's platform any more
+    return ChainModel(desc, params)

@@ -79,18 +79,26 @@ class RodSection:
         return (r * 2 * J, r * J, r * J, r * A, r * A, r * A)
 
 
-def quadrature_grid(n_gauss: int, extra: tuple[float, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+def quadrature_grid(n_gauss: int, extra: tuple[float, ...] = (), breaks: tuple[float, ...] = ()
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Stations and weights on [0, 1]: the end points, n_gauss Gauss-Legendre nodes, extra stations.
 
     The end points and extra stations (markers, say) carry zero weight, so ``sum(w f(x)) * L`` is the
-    n_gauss-point Gauss rule for the integral of f over the rod. Returns (xbar (S,), weights (S,)),
-    sorted, with duplicates of existing stations removed.
+    n_gauss-point Gauss rule for the integral of f over the rod. ``breaks`` (normalised, in (0, 1))
+    split the rod into pieces with n_gauss nodes each (a composite rule), so that an integral over a
+    piece, e.g. along a tendon that ends inside the rod, is a Gauss rule too; each break is a station.
+    Returns (xbar (S,), weights (S,)), sorted, with duplicates of existing stations removed.
     """
     if int(n_gauss) != n_gauss or n_gauss < 1:
         raise ValueError(f"n_gauss must be a positive integer, got {n_gauss}")
     nodes, weights = np.polynomial.legendre.leggauss(int(n_gauss))
-    xs = list(0.5 * (nodes + 1)) + [0.0, 1.0]
-    ws = list(0.5 * weights) + [0.0, 0.0]
+    cuts = sorted({0.0, 1.0, *(float(b) for b in breaks if 1e-12 < b < 1.0 - 1e-12)})
+    xs, ws = [], []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        xs += list(a + (b - a) * 0.5 * (nodes + 1))
+        ws += list((b - a) * 0.5 * weights)
+    xs += cuts
+    ws += [0.0] * len(cuts)
     for x in extra:
         if not 0.0 <= x <= 1.0:
             raise ValueError(f"extra stations must lie in [0, 1] (normalised), got {x}")
@@ -203,34 +211,35 @@ class RodStack:
         Jacobian ``Ad_{g_s}^-1 sum_{k<s} Y_k`` (eq. 5: J(X) = Ad_{g(X)}^-1 int_0^X Ad_g B_xi ds,
         integrated step by step with the Magnus increments).
 
-        ``base_twist`` (..., 6), optional: the exponential coordinates of a free joint (the object's),
-        exponentiated in the same call (one batched exp instead of two). Returns g (..., R, S, 4, 4),
-        Y (..., R, K, 6, m) (or None), and with a base twist also exp(base_twist) (..., 4, 4) and the
-        free joint's body Jacobian dexp(-base_twist) (..., 6, 6) (or None).
+        ``base_twist`` (..., F, 6), optional: the exponential coordinates of F free joints (the
+        object's), exponentiated in the same call (one batched exp instead of two). Returns g
+        (..., R, S, 4, 4), Y (..., R, K, 6, m) (or None), and with base twists also exp(base_twist)
+        (..., F, 4, 4) and the free joints' body Jacobians dexp(-base_twist) (..., F, 6, 6) (or None).
         """
         omega, Z = self.magnus(q_loc, jacobian)
         lead = omega.shape[:-3]
         if base_twist is None:
             twists = omega
         else:
-            twists = torch.cat([omega.reshape(*lead, -1, 6), base_twist[..., None, :]], dim=-2)
+            F = base_twist.shape[-2]
+            twists = torch.cat([omega.reshape(*lead, -1, 6), base_twist], dim=-2)
         coef = se3_coefficients(twists)                 # exp and dexp share the angle functions
         E_all = exp_se3(twists, coef)
         if base_twist is None:
             E = E_all
         else:
-            E, E_base = E_all[..., :-1, :, :].reshape(*omega.shape[:-1], 4, 4), E_all[..., -1, :, :]
+            E, E_base = E_all[..., :-F, :, :].reshape(*omega.shape[:-1], 4, 4), E_all[..., -F:, :, :]
         g = [torch.eye(4, dtype=_F64).expand(*lead, self.R, 4, 4)]
         for k in range(self.K):
             g.append(g[-1] @ E[..., k, :, :])
         g = torch.stack(g, dim=-3)
         Y = T_base = None
         if jacobian:
-            f_steps = coef if base_twist is None else coef[..., :-1, :].reshape(*omega.shape[:-1], 7)
+            f_steps = coef if base_twist is None else coef[..., :-F, :].reshape(*omega.shape[:-1], 7)
             Y = Ad_dexp_apply(g[..., :-1, :, :], omega, Z, f_steps)
             if base_twist is not None:
                 # dexp(-x) has the coefficients of dexp(x): they are even in the angle.
-                T_base = dexp_apply(-base_twist, torch.eye(6, dtype=_F64).expand(*lead, 6, 6), coef[..., -1, :])
+                T_base = dexp_apply(-base_twist, torch.eye(6, dtype=_F64).expand(*lead, F, 6, 6), coef[..., -F:, :])
         if base_twist is None:
             return g, Y
         return g, Y, E_base, T_base
@@ -291,6 +300,26 @@ class RodStack:
         t = v / norm[..., None]
         dl_dxi = torch.cat([(r_hat @ t[..., None])[..., 0], t], dim=-1)
         dl_dq = torch.einsum("rs,rsim,...rtsi->...rtm", weights, phi, dl_dxi)
+        return lengths, -dl_dq
+
+
+    def tendon_geometry_of(self, q_loc: torch.Tensor, rods: torch.Tensor, offsets: torch.Tensor,
+                           weights: torch.Tensor):
+        """Tendon lengths and generalised forces per unit tension, one tendon per row (any rods).
+
+        As :meth:`tendon_geometry`, for T tendons on rods ``rods`` (T,) (long), at section offsets
+        ``offsets`` (T, 3) [m], integrated with ``weights`` (T, S) [m] (the rod's quadrature weights,
+        zero outside the tendon's span). Returns lengths (..., T) [m] and forces (..., T, m).
+        """
+        phi = self.phi_s[rods]                                          # (T, S, 6, m)
+        xi = self.strains(q_loc)[..., rods, :, :]                       # (..., T, S, 6)
+        r_hat = skew(offsets)[:, None, :, :]                            # (T, 1, 3, 3)
+        v = xi[..., 3:] - (r_hat @ xi[..., :3, None])[..., 0]
+        norm = torch.linalg.vector_norm(v, dim=-1)                      # (..., T, S)
+        lengths = (weights * norm).sum(-1)
+        t = v / norm[..., None]
+        dl_dxi = torch.cat([(r_hat @ t[..., None])[..., 0], t], dim=-1)
+        dl_dq = torch.einsum("ts,tsim,...tsi->...tm", weights, phi, dl_dxi)
         return lengths, -dl_dq
 
 

@@ -12,32 +12,39 @@ from .. import paths
 
 __all__ = ["chain_curves", "plot_chain_side", "plot_chain_3d", "save_figure"]
 
-ROD_STYLE = {0: ("CR1", "tab:blue"), 1: ("CR2", "tab:orange"), 2: ("object", "tab:green")}
+ROD_STYLE = {"CR1": ("CR1", "tab:blue"), "CR2": ("CR2", "tab:orange"), "obj": ("object", "tab:green")}
+_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
 
 _DRAWING_MODELS: dict = {}
 
 
+def _style(model, r: int) -> tuple[str, str]:
+    name = model.rod_names[r]
+    return ROD_STYLE.get(name, (name, _COLORS[r % len(_COLORS)]))
+
+
 def chain_curves(model, q, n_gauss: int = 24) -> list[np.ndarray]:
-    """Backbone curves of CR1, CR2 and the object [m], each (P, 3), for drawing.
+    """Backbone curves of every rod of the model [m], each (P, 3), for drawing.
 
     q means the same for any number of quadrature points (only the integration grid changes), so
     the curves are drawn from a copy of the model with ``n_gauss`` stations per rod.
     """
-    from ..model.platform import make_platform
+    from ..model.chain import ChainModel
 
-    key = dataclasses.replace(model.params, n_gauss=n_gauss)
+    rods = tuple(dataclasses.replace(r, n_gauss=None) for r in model.description.rods)
+    key = dataclasses.replace(model.description, rods=rods, n_gauss=n_gauss)
     if key not in _DRAWING_MODELS:
-        _DRAWING_MODELS[key] = make_platform(**dataclasses.asdict(key))
+        _DRAWING_MODELS[key] = ChainModel(key)
     fine = _DRAWING_MODELS[key]
     g = fine.poses(torch.as_tensor(q, dtype=torch.float64)).detach().numpy()
-    return [g[r, : fine._tip[r] + 1, :3, 3] for r in range(3)]
+    return [g[r, : fine.tips[r] + 1, :3, 3] for r in range(len(fine.rod_names))]
 
 
 def plot_chain_side(ax, model, q, label_markers: bool = True, alpha: float = 1.0, style: str = "-"):
     """Side view (x-z plane) of the chain with its markers."""
     for r, curve in enumerate(chain_curves(model, q)):
-        name, color = ROD_STYLE[r]
+        name, color = _style(model, r)
         ax.plot(curve[:, 0], curve[:, 2], style, color=color, alpha=alpha, label=name, lw=2)
     m = model.markers(torch.as_tensor(q, dtype=torch.float64)).detach().numpy()
     ax.plot(m[:, 0], m[:, 2], "ko", ms=4, alpha=alpha, label="markers" if label_markers else None)
@@ -48,20 +55,25 @@ def plot_chain_side(ax, model, q, label_markers: bool = True, alpha: float = 1.0
 
 
 def plot_chain_3d(ax, model, q):
-    """3-D view of the chain with markers and bases."""
-    for r, curve in enumerate(chain_curves(model, q)):
-        name, color = ROD_STYLE[r]
+    """3-D view of the chain with markers and the rods' fixed bases."""
+    curves = chain_curves(model, q)
+    for r, curve in enumerate(curves):
+        name, color = _style(model, r)
         ax.plot(curve[:, 0], curve[:, 1], curve[:, 2], color=color, lw=2, label=name)
     m = model.markers(torch.as_tensor(q, dtype=torch.float64)).detach().numpy()
     ax.scatter(m[:, 0], m[:, 1], m[:, 2], color="k", s=12, label="markers")
-    ax.scatter([0, model.params.base_separation], [0, 0], [0, 0], marker="s", color="gray", s=30, label="bases")
+    fixed = np.array([r.base_position for r in model.description.rods if r.base == "world"])
+    ax.scatter(fixed[:, 0], fixed[:, 1], fixed[:, 2], marker="s", color="gray", s=30, label="bases")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    span = model.params.base_separation
-    ax.set_xlim(-0.05, span + 0.05)
-    ax.set_ylim(-span / 2 - 0.05, span / 2 + 0.05)
-    ax.set_zlim(0, span)
+    pts = np.concatenate(curves + [fixed])
+    lo, hi = pts.min(0), pts.max(0)
+    span = max(float((hi - lo).max()), 1e-3)
+    mid = 0.5 * (lo + hi)
+    ax.set_xlim(mid[0] - span / 2 - 0.05, mid[0] + span / 2 + 0.05)
+    ax.set_ylim(mid[1] - span / 2 - 0.05, mid[1] + span / 2 + 0.05)
+    ax.set_zlim(min(0.0, lo[2]), min(0.0, lo[2]) + span)
     return ax
 
 

@@ -142,7 +142,7 @@ def _check_dataset(ds, config, model):
     assert len(ds) == len(u)
     np.testing.assert_array_equal(a["u"], u.numpy())
     assert a["q"].shape == (len(u), N) and a["lam"].shape == (len(u), NC)
-    assert a["markers"].shape == (len(u), 8, 3) and a["tendon_lengths"].shape == (len(u), 2, 4)
+    assert a["markers"].shape == (len(u), 8, 3) and a["tendon_lengths"].shape == (len(u), 8)
     assert a["converged"].dtype == np.bool_ and a["converged"].all()
     assert ds.accepted.all()
     assert a["E_phys_norm"].max() < 1e-10 and a["e_norm"].max() < 1e-10

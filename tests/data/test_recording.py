@@ -60,7 +60,7 @@ def test_pair_displacements_match_tendon_lengths(nominal, solved):
     L0 = nominal.tendon_lengths(sol.q[13])
     dl = pair_displacements(nominal, sol.q, sol.q[13])
     # pair 2 is CR1's 90/270 deg tendons
-    expected = -((L[:, 0, 1] - L0[0, 1]) - (L[:, 0, 3] - L0[0, 3])) / 2
+    expected = -((L[:, 1] - L0[1]) - (L[:, 3] - L0[3])) / 2       # tendons CR1_T90, CR1_T270
     # differences of 0.4 m lengths, computed alike: their rounding is a few ulps of 0.4 (5.6e-17 each)
     torch.testing.assert_close(dl[:, 1], expected, rtol=0, atol=1e-15)
 

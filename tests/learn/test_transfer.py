@@ -149,13 +149,13 @@ def test_pretrain_learns_and_is_deterministic(model, sim):
 
 def _counting(model, monkeypatch):
     calls = []
-    original = model._state
+    original = model.state_block
 
     def spy(q, jacobian=True):
         calls.append(len(q))
         return original(q, jacobian)
 
-    monkeypatch.setattr(model, "_state", spy)
+    monkeypatch.setattr(model, "state_block", spy)
     return calls
 
 

@@ -63,11 +63,12 @@ def rich():
 
 def test_dimensions_and_slices(model):
     assert (model.n, model.n_c) == (16, 12)
-    assert model.slices == {"CR1": slice(0, 4), "CR2": slice(4, 8), "obj": slice(8, 10), "pose": slice(10, 16)}
+    assert model.slices == {"CR1": slice(0, 4), "CR2": slice(4, 8), "obj": slice(8, 10), "obj.pose": slice(10, 16),
+                            "pose": slice(10, 16)}
     q = torch.zeros(16, dtype=F64)
     assert model.residual(q, torch.zeros(4, dtype=F64)).shape == (28,)
     assert model.markers(q).shape == (8, 3)
-    assert model.tendon_lengths(q).shape == (2, 4)
+    assert model.tendon_lengths(q).shape == (8,)     # CR1 0, 90, 180, 270 deg, then CR2's
     assert model.constraint_jacobian(q).shape == (12, 16)
     m = make_platform(arm_order=2, object_order=1, torsion=True)
     assert m.n == 9 + 9 + 6 + 6           # 3 components x 3 orders per arm, 3 x 2 for the object
@@ -98,7 +99,7 @@ def test_base_frames_and_straight_markers(model):
     ref[:4, 2], ref[4:, 2], ref[4:, 0] = X, X, BASE_SEP
     torch.testing.assert_close(model.markers(torch.zeros(16, dtype=F64)), ref, rtol=0, atol=1e-15)
     # the arm tips are at the top
-    torch.testing.assert_close(g[0, model._tip[0], :3, 3], t64([0, 0, ARM_L]), rtol=0, atol=1e-15)
+    torch.testing.assert_close(g[0, model.tips[0], :3, 3], t64([0, 0, ARM_L]), rtol=0, atol=1e-15)
 
 
 def test_markers_on_constant_curvature_arcs(model):
@@ -130,7 +131,7 @@ def test_object_sits_on_its_free_joint(model):
     # the object with constant curvature kz: its tip, in its base frame, is the arc
     th = float(q[9])
     k = th / OBJ_L
-    tip = st.g_rel[2, model._tip[2]].numpy()
+    tip = st.g_rel[2, model.tips[2]].numpy()
     np.testing.assert_allclose(tip[:3, 3], [math.sin(th) / k, (1 - math.cos(th)) / k, 0], rtol=0, atol=1e-14)
 
 
@@ -140,7 +141,7 @@ def test_closure_error_definition(model):
     for seed in range(3):
         q = random_q(model, seed + 1)
         g = model.poses(q)
-        t = model._tip
+        t = model.tips
         e1 = lie.log_se3(torch.linalg.inv(g[2, 0]) @ g[0, t[0]])
         e2 = lie.log_se3(torch.linalg.inv(g[2, t[2]]) @ g[1, t[1]] @ Ry)
         torch.testing.assert_close(model.closure_error(q), torch.cat([e1, e2]), rtol=0, atol=path_tol(1.0))
@@ -158,7 +159,7 @@ def test_station_body_jacobians_against_finite_differences(model, rich, which):
     d = eps * torch.eye(m.n, dtype=F64)
     gp, gm = m.poses(q + d), m.poses(q - d)                # (n, 3, S, 4, 4)
     for rod in range(3):
-        for station in range(m._tip[rod] + 1):
+        for station in range(m.tips[rod] + 1):
             fd = (lie.log_se3(lie.inv_se3(gm[:, rod, station]) @ gp[:, rod, station]) / (2 * eps)).T
             torch.testing.assert_close(m.jacobian_at(st, rod, station), fd, rtol=0, atol=1e-8,
                                        msg=f"rod {rod}, station {station}")
@@ -270,11 +271,11 @@ def test_tendon_forces_are_minus_dl_dq(model, rich, which):
     m = model if which == "default" else rich
     q = random_q(m, 6)
     lengths, b = m.tendon_geometry(q)
-    J = torch.autograd.functional.jacobian(m.tendon_lengths, q)                  # (2, 4, n)
+    J = torch.autograd.functional.jacobian(m.tendon_lengths, q)                  # (8, n)
     torch.testing.assert_close(b, -J, rtol=0, atol=path_tol(J))                 # analytic vs autograd
     torch.testing.assert_close(b, -central_difference(m.tendon_lengths, q), rtol=0, atol=1e-9)
     # straight arms: every tendon is L long
-    torch.testing.assert_close(m.tendon_lengths(torch.zeros(m.n, dtype=F64)), torch.full((2, 4), ARM_L, dtype=F64),
+    torch.testing.assert_close(m.tendon_lengths(torch.zeros(m.n, dtype=F64)), torch.full((8,), ARM_L, dtype=F64),
                                rtol=0, atol=1e-15)                             # a sum of O(0.4 m) steps: a few ulps
 
 
@@ -283,7 +284,7 @@ def test_tendon_lengths_on_arcs(model):
     lengthens the 180 deg one by as much; the 90/270 deg ones keep L."""
     q = torch.zeros(16, dtype=F64)
     q[2] = 0.9
-    l = model.tendon_lengths(q)[0]
+    l = model.tendon_lengths(q)[:4]                                             # CR1's
     k = 0.9 / ARM_L
     # closed form of O(0.4 m) numbers from elementwise operations and quadrature sums: a few ulps
     torch.testing.assert_close(l, t64([ARM_L * (1 - R_T * k), ARM_L, ARM_L * (1 + R_T * k), ARM_L]), rtol=0, atol=1e-15)
@@ -307,7 +308,7 @@ def test_actuation_sign_convention(rich):
     forces depend on q)."""
     m = rich
     q = random_q(m, 7)
-    dl = torch.autograd.functional.jacobian(m.tendon_lengths, q)                # (arm, tendon, n)
+    dl = torch.autograd.functional.jacobian(m.tendon_lengths, q).reshape(2, 4, m.n)   # (arm, tendon, n)
     u = t64([3.0, -2.0, 0.5, -4.0])
     ref = -(3.0 * dl[0, 0] + 2.0 * dl[0, 3] + 0.5 * dl[1, 0] + 4.0 * dl[1, 3])
     # analytic tendon forces against autograd Jacobians: relative to their size (r_t u ~ 1e-2 N m)

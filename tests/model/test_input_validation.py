@@ -16,10 +16,10 @@ import warnings
 import pytest
 import torch
 
-from ccrlib import arch_guess, make_platform, solve_equilibrium
-from ccrlib.model.chain import MARKER_NAMES, ClosedChainModel
-from ccrlib.model.platform import PlatformParameters
-from ccrlib.solve.equilibrium import solve_lm_baseline
+from ccrlib import arch_guess, make_platform, solve_equilibrium, solve_lm_baseline
+from ccrlib.data.recording import MARKER_NAMES
+from ccrlib.model.chain import ChainModel
+from ccrlib.model.platform import PlatformParameters, paper_description
 from helpers import F64, path_tol, platform, t64
 
 N, NC = 16, 12
@@ -115,12 +115,12 @@ def test_stations_beyond_a_short_arm_blame_the_stations():
     assert m.markers(torch.zeros(m.n, dtype=F64)).shape == (4, 3)
 
 
-def _unchecked(**kw) -> ClosedChainModel:
+def _unchecked(**kw) -> ChainModel:
     """A model built past the constructor's checks (for examining what the checks refuse)."""
     p = PlatformParameters()
     for k, v in kw.items():
         object.__setattr__(p, k, v)
-    return ClosedChainModel(p)
+    return ChainModel(paper_description(p), p)
 
 
 def test_arm_order_zero_with_object_order_zero_is_refused_with_its_reason():

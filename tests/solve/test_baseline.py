@@ -17,8 +17,7 @@ import warnings
 import pytest
 import torch
 
-from ccrlib import arch_guess, make_platform, solve_equilibrium
-from ccrlib.solve.equilibrium import EquilibriumSolution, solve_lm_baseline
+from ccrlib import EquilibriumSolution, arch_guess, make_platform, solve_equilibrium, solve_lm_baseline
 from helpers import F64, path_tol, platform, t64
 
 N, NC = 16, 12

@@ -114,7 +114,7 @@ def mirror_checks(model, q):
     M = torch.eye(4, dtype=F64)
     M[0, 0], M[0, 3] = -1.0, 2 * MIRROR_X
     torch.testing.assert_close(g[1], M @ g[0] @ torch.diag(t64([1, 1, -1, 1])), rtol=0, atol=1e-12)
-    n_obj = model._tip[2] + 1
+    n_obj = model.tips[2] + 1
     torch.testing.assert_close(g[2, :n_obj].flip(0), M @ g[2, :n_obj] @ torch.diag(t64([-1, 1, 1, 1])),
                                rtol=0, atol=1e-12)
 
@@ -137,7 +137,7 @@ def test_zero_input_arch_shape(gravity):
     # apex ~0.35 m, ~3 cm above the tips, arm curvature falling from ~4 to ~1 1/m, object in tension
     # just under 1 N
     g = model.poses(q)
-    tip = g[0, model._tip[0]]
+    tip = g[0, model.tips[0]]
     assert 50 < math.degrees(math.acos(float(tip[2, 0]))) < 60
     apex = float(g[2, model.stack.station(2, 0.5), 2, 3])
     assert 0.34 < apex < 0.36 and 0.02 < apex - float(tip[2, 3]) < 0.04
@@ -190,7 +190,7 @@ def test_t5_actuated_case():
     np.testing.assert_allclose(q[0:4], [0.017553, -0.004297, 0.959404, -0.597254], rtol=0, atol=PRINTED)
     np.testing.assert_allclose(q[4:8], [-0.017720, 0.003148, 0.956292, -0.617169], rtol=0, atol=PRINTED)
     np.testing.assert_allclose(q[8:10], [-0.018789, 1.225943], rtol=0, atol=PRINTED)
-    tip = model.poses(sol.q)[0, model._tip[0], :3, 3].numpy()
+    tip = model.poses(sol.q)[0, model.tips[0], :3, 3].numpy()
     np.testing.assert_allclose(tip, [0.210952, -0.003486, 0.321401], rtol=0, atol=PRINTED)
     # the same equilibrium from the arch guess and warm-started from the zero-input arch
     for q0 in (arch_guess(model), equilibrium(True, ZERO).q):
@@ -220,7 +220,7 @@ def test_refined_model_approaches_the_elastica(gravity, tip_ref, apex_ref):
     sol = solve_equilibrium(model, t64(ZERO))
     assert bool(sol.converged)
     g = model.poses(sol.q)
-    tip = g[0, model._tip[0], :3, 3].numpy()
+    tip = g[0, model.tips[0], :3, 3].numpy()
     np.testing.assert_allclose(tip[[0, 2]], tip_ref, rtol=0, atol=5e-6)
     if apex_ref is not None:
         assert float(g[2, model.stack.station(2, 0.5), 2, 3]) == pytest.approx(apex_ref, abs=5e-6)
@@ -233,7 +233,7 @@ def test_torsion_model_has_the_same_arch():
     sol = solve_equilibrium(m, t64(ZERO))
     assert bool(sol.converged)
     ref = equilibrium(True, ZERO).q
-    B = m.arm_basis
+    B = m.bases_of_rods["CR1"]
     for arm, sl in (("CR1", slice(0, 4)), ("CR2", slice(4, 8))):
         qa = sol.q[m.slices[arm]]
         assert float(qa[[B.column("torsion", j) for j in (0, 1)]].abs().max()) < 1e-12
@@ -265,11 +265,11 @@ def test_batched_solve_equals_single_solves():
 
 
 def tensions(u):
-    """(arm, tendon 0/90/180/270 deg) tensions of the antagonistic-pair inputs
-    (as in ClosedChainModel.actuation_matrix)."""
+    """Tensions of the eight tendons (CR1 0/90/180/270 deg, then CR2's) under the antagonistic-pair
+    inputs (as in ChainModel.actuation_matrix)."""
     u = torch.as_tensor(u, dtype=F64)
     pos, neg = torch.relu(u).reshape(2, 2), torch.relu(-u).reshape(2, 2)
-    return torch.cat([pos, neg], dim=-1)
+    return torch.cat([pos, neg], dim=-1).reshape(8)
 
 
 def potential(model, u):
@@ -390,7 +390,7 @@ def test_combined_evaluations_equal_the_model_residuals():
     lam = (sol.lam + 1e-2 * torch.randn(12, generator=rng, dtype=F64))[None]
     u = t64(U_T5)[None]
     with torch.no_grad():
-        kkt, res = model._kkt_block(q, lam, u), model._residual_block(q, u)
+        kkt, res = model.kkt_block(q, lam, u), model.residual_block(q, u)
         lam_ls = solvers._least_squares_multipliers(model, q, u)
         # Exact: the blocks run the model's operations in the same order, eagerly or as a trace of
         # them (the same ATen kernels in this process), so the values are identical on any CPU.
@@ -401,7 +401,7 @@ def test_combined_evaluations_equal_the_model_residuals():
                     solvers._evaluate(model, "solver-multipliers", solvers._multiplier_block, q, u)):
             torch.testing.assert_close(out[:, 44:], lam_ls, rtol=0, atol=0)
             torch.testing.assert_close(out[:, 16:44], torch.cat([res[:, 16:], res[:, :16]], -1), rtol=0, atol=0)
-            ref = model._kkt_block(q, lam_ls, u)      # the same operations in another block: to rounding
+            ref = model.kkt_block(q, lam_ls, u)      # the same operations in another block: to rounding
             torch.testing.assert_close(out[:, :28], ref, rtol=0, atol=path_tol(ref, 1.0))
 
 
@@ -457,7 +457,7 @@ def _count_evaluations(model, monkeypatch):
     """Counts the traced (single-input) evaluations and the exact-Newton calls of the solves that
     follow. Returns the dict of counts, updated as they run."""
     counts = {"traced": 0, "exact Newton": 0}
-    traced, exact = model._traced, solvers.newton_batched
+    traced, exact = model.traced, solvers.newton_batched
 
     def counting_traced(key, fn, *args):
         counts["traced"] += 1
@@ -467,7 +467,7 @@ def _count_evaluations(model, monkeypatch):
         counts["exact Newton"] += 1
         return exact(*args, **kwargs)
 
-    monkeypatch.setattr(model, "_traced", counting_traced)
+    monkeypatch.setattr(model, "traced", counting_traced)
     monkeypatch.setattr(solvers, "newton_batched", counting_exact)
     return counts
 
@@ -515,6 +515,9 @@ def test_a_poor_jacobian_falls_back_to_exact_newton(monkeypatch):
     torch.testing.assert_close(sol.q, ref.q, rtol=0, atol=5e-11)
     with pytest.warns(RuntimeWarning, match="did not converge"):
         cut = solve_equilibrium(model, U, max_iter=1)
-    assert not bool(cut.converged.any())
+    # One iteration per stage is not enough for the first input even after the retries (load
+    # stepping from the unloaded equilibrium may rescue the other); each flag is the truth.
+    assert not bool(cut.converged[0])
+    assert cut.converged.tolist() == ((cut.E_phys_norm < 1e-10) & (cut.e_norm < 1e-10)).tolist()
     R = model.residual(cut.q, U)
     torch.testing.assert_close(cut.E_phys_norm, torch.linalg.vector_norm(R[:, :16], dim=-1), rtol=0, atol=0)

@@ -1,0 +1,102 @@
+"""The model contract: what solvers, trainers and plots may use of a static model, written down once.
+
+:class:`~ccrlib.model.chain.ChainModel` implements it for every platform description; anything else
+that implements it (a reduced model, a wrapper) works with ``ccrlib.solve``, ``ccrlib.learn`` and
+``ccrlib.study`` unchanged. Shapes: q (..., n), u (..., n_u), lam (..., n_c), all float64; the
+leading dimensions are batch dimensions and broadcast. Units: SI (m, rad, N, N m, J).
+
+Two kinds of method:
+
+* checked methods take anything tensor-like, check shapes and finiteness (a ValueError naming the
+  argument) and handle empty batches;
+* ``*_block`` kernels (and ``project``, ``traced``) take float64 tensors already checked with
+  ``check_q`` / ``check_u`` and of one common batch shape, and check nothing: they are what inner
+  loops call. They are differentiable with autograd, except ``traced``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import torch
+
+__all__ = ["StaticModel"]
+
+
+@runtime_checkable
+class StaticModel(Protocol):
+    """A static model ``E(q, u) = [E_phys; e] = 0`` of a (closed or open) chain.
+
+    Attributes:
+        n: generalised coordinates; n_c: constraint equations (0 for an open chain); n_u: inputs.
+        input_names: (n_u,) names, in the order of u; input_ranges: (n_u, 2) [lo, hi] the inputs
+            are meant for. marker_names: the marker stations, in the order of ``markers``.
+        station_names: every named station (``frame`` accepts each).
+        description: the platform description (hashable; it keys the solvers' caches).
+        batch_block: samples per block of ``residual_batched``.
+        fast_single_input: whether one input at a time runs through ``traced``.
+    """
+
+    n: int
+    n_c: int
+    n_u: int
+    input_names: tuple
+    input_ranges: torch.Tensor
+    marker_names: tuple
+    station_names: tuple
+    description: Any
+    batch_block: int
+    fast_single_input: bool
+
+    # -- checked -----------------------------------------------------------------------------
+    def check_q(self, q, name: str = "q") -> torch.Tensor:
+        """q as float64 (..., n); ValueError for a wrong shape or a non-finite entry."""
+
+    def check_u(self, u, name: str = "u") -> torch.Tensor:
+        """u as float64 (..., n_u); ValueError for a wrong shape or a non-finite entry."""
+
+    def residual(self, q, u) -> torch.Tensor:
+        """E = [E_phys; e] (eq. 18): (..., n + n_c)."""
+
+    def kkt_residual(self, q, lam, u) -> torch.Tensor:
+        """[K q - B_q u - F_g - A^T lam; e] (eqs. 13, 15): (..., n + n_c)."""
+
+    def state(self, q, jacobian: bool = True):
+        """Poses, Jacobian increments, closure error e (..., n_c) and constraint Jacobian A (..., n_c, n)."""
+
+    def frame(self, q, name: str) -> torch.Tensor:
+        """World pose of a named station: (..., 4, 4)."""
+
+    def markers(self, q) -> torch.Tensor:
+        """World positions of the marker stations [m]: (..., M, 3)."""
+
+    def actuation_force(self, q, u) -> torch.Tensor:
+        """B_q(q) u, the input-driven generalised force: (..., n)."""
+
+    # -- kernels (checked inputs, one batch shape) ---------------------------------------------
+    def state_block(self, q: torch.Tensor, jacobian: bool = True):
+        """``state`` without checks."""
+
+    def force_block(self, st, u: torch.Tensor) -> torch.Tensor:
+        """f = B_q u + F_g - K q (eq. 10) at a state: (..., n)."""
+
+    def actuation_block(self, q: torch.Tensor, u: torch.Tensor, st=None) -> torch.Tensor:
+        """B_q(q) u without checks: (..., n)."""
+
+    def project(self, A: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        """P f = f - A^T (A A^T)^-1 A f (eq. 16): (..., n)."""
+
+    def residual_block(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """E of one block: (..., n + n_c)."""
+
+    def residual_batched(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """E in blocks of ``batch_block`` samples: (..., n + n_c)."""
+
+    def kkt_block(self, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """The KKT residual: (..., n + n_c)."""
+
+    def marker_positions(self, st) -> torch.Tensor:
+        """Marker positions from a state: (..., M, 3)."""
+
+    def traced(self, key: str, fn, *args) -> torch.Tensor:
+        """``fn(*args)`` through a cached TorchScript trace (one input at a time, no autograd)."""

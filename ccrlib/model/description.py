@@ -1,0 +1,493 @@
+"""Platform descriptions: a robot as data (rods, bases, stations, tendons, connections, loads, inputs).
+
+A :class:`PlatformDescription` says everything the chain model (:class:`ccrlib.model.chain.ChainModel`)
+needs to assemble the GVS statics of a robot; it is written as a TOML file or built in Python. SI units
+throughout: metres, pascals, kilograms per cubic metre, newtons, radians. Frames follow the model: every
+rod's local x is its backbone tangent, twists and wrenches are (angular; linear).
+
+A TOML description (the shipped ones are in ``ccrlib/platforms/``, e.g. ``paper_ccr.toml``)::
+
+    name = "one_arm"
+    [parameters]                    # optional: named values, used elsewhere as "$name", and
+    length = 0.4                    # the keywords load_platform(..., length=0.3) may override
+    [discretization]                # optional: n_gauss (Gauss points per rod), zanna_order (4 or 2)
+    n_gauss = 5
+    [loads]
+    gravity = 9.81                  # [m/s^2] along world -z; 0 turns gravity off
+    [[inputs]]                      # the model's inputs u, in this order
+    name = "u1"
+    unit = "N"
+    range = [-5.0, 5.0]             # the range the inputs are meant for (solvers, datasets)
+    [[rods]]
+    name = "arm"
+    length = "$length"
+    diameter = 1.8e-3
+    youngs_modulus = 207e9
+    poisson_ratio = 0.3
+    density = 7800.0
+    strains = { bend_y = 1, bend_z = 1 }   # component -> Legendre order (ccrlib.model.bases)
+    base = "world"                  # "world", "free" (a free joint: six coordinates) or a station
+    base_rotation = [[0, 0, -1], [0, 1, 0], [1, 0, 0]]   # base frame in the world (matrix rows)
+    base_position = [0, 0, 0]
+    [[stations]]                    # named sections: markers, tips, connection ends, load points
+    name = "tip"
+    rod = "arm"
+    X = "$length"                   # arc length from the rod's base [m]
+    [[tendons]]
+    name = "t1"
+    rod = "arm"
+    offset = [1.8e-3, 0.0]          # section-frame (y, z) [m]; or radius = .., angle_deg = ..
+    span = [0.0, "$length"]         # optional: where it runs [m]; it ends at the span's end
+    input = "u1"
+    sign = 1                        # tension max(sign * u, 0): +1 pulls when u > 0, -1 when u < 0
+    [[point_loads]]                 # external wrenches at a station, components driven by inputs
+    name = "tip_force"
+    station = "tip"
+    force = ["fx", 0, 0]            # world-frame force [N]: an input name or 0 per component
+    moment = [0, 0, 0]              # world-frame moment [N m] about the station
+    [[connections]]                 # rigid joints closing a loop: frame a coincides with frame b
+    name = "C1"
+    a = "arm_tip"
+    b = "object_base"
+    markers = ["tip"]               # the stations model.markers(q) returns, in this order
+
+A station may carry a rigid offset ``rotation`` (3x3 rows) or ``rotation_vector`` (exponential
+coordinates [rad]) and ``position`` [m], in the rod's section frame at X. A rod's base given as a
+station places the rod at that station of an earlier rod (a serial chain).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .bases import STRAIN_COMPONENTS
+from .rod import RodSection
+
+__all__ = ["DescriptionError", "RodSpec", "StationSpec", "TendonSpec", "PointLoadSpec", "ConnectionSpec",
+           "InputSpec", "PlatformDescription", "parse_description", "read_description", "platform_path",
+           "PLATFORMS"]
+
+PLATFORMS = Path(__file__).resolve().parents[1] / "platforms"   # the descriptions ccrlib ships
+_IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+class DescriptionError(ValueError):
+    """A platform description that is invalid; the message names the entry."""
+
+
+@dataclass(frozen=True)
+class RodSpec:
+    """One Cosserat rod: its section and material, its strain basis and where its base is.
+
+    ``orders``: six entries in the order of :data:`ccrlib.model.bases.STRAIN_COMPONENTS`, None for
+    an inactive strain. ``base``: "world", "free" or a station name. ``base_rotation`` (3x3 rows) and
+    ``base_position`` [m]: the base frame in the world (world bases), or the offset from the parent
+    station (station bases); for free bases they are unused. ``rotation_vector``: alternatively, the
+    rotation as exponential coordinates [rad] (takes precedence when given).
+    """
+
+    name: str
+    section: RodSection
+    orders: tuple
+    base: str = "world"
+    base_rotation: tuple = _IDENTITY
+    base_position: tuple = (0.0, 0.0, 0.0)
+    base_rotation_vector: tuple | None = None
+    n_gauss: int | None = None
+
+
+@dataclass(frozen=True)
+class StationSpec:
+    """A named section of a rod at arc length X [m], with an optional rigid offset frame."""
+
+    name: str
+    rod: str
+    X: float
+    rotation: tuple = _IDENTITY
+    position: tuple = (0.0, 0.0, 0.0)
+    rotation_vector: tuple | None = None
+
+
+@dataclass(frozen=True)
+class TendonSpec:
+    """A tendon at constant section offset (y, z) [m] along ``span`` (X0, X1) [m] of a rod; it ends
+    (is tied) at X1 and is pulled from X0. Tension ``max(sign * u[input], 0)`` [N]."""
+
+    name: str
+    rod: str
+    offset: tuple
+    span: tuple
+    input: str
+    sign: float = 1.0
+
+
+@dataclass(frozen=True)
+class PointLoadSpec:
+    """An external wrench at a station, world frame: ``force`` [N] and ``moment`` [N m] about the
+    station, each component an input name (the wrench is linear in it) or None (zero)."""
+
+    name: str
+    station: str
+    force: tuple = (None, None, None)
+    moment: tuple = (None, None, None)
+
+
+@dataclass(frozen=True)
+class ConnectionSpec:
+    """A rigid joint between two station frames: the closure error is ``log(g_b^-1 g_a)^vee`` and the
+    reaction wrench acts in b's frame (six constraint equations)."""
+
+    name: str
+    a: str
+    b: str
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """One input of the model: its name, unit and the range it is meant for (lo, hi)."""
+
+    name: str
+    unit: str = "N"
+    range: tuple = (-math.inf, math.inf)
+
+
+@dataclass(frozen=True)
+class PlatformDescription:
+    """A whole platform. Hashable: it keys the solvers' caches. Build with :func:`parse_description`
+    (checks everything) or :func:`read_description`; ``ChainModel(description)`` makes the model."""
+
+    name: str
+    rods: tuple
+    stations: tuple
+    tendons: tuple = ()
+    connections: tuple = ()
+    point_loads: tuple = ()
+    inputs: tuple = ()
+    markers: tuple = ()
+    gravity: float = 9.81
+    n_gauss: int = 5
+    zanna_order: int = 4
+    initial_guess: str | None = None
+    parameters: tuple = field(default=(), compare=False)   # (name, value) as resolved, for reports
+
+    def rod(self, name: str) -> RodSpec:
+        return next(r for r in self.rods if r.name == name)
+
+    def station(self, name: str) -> StationSpec:
+        return next(s for s in self.stations if s.name == name)
+
+    @property
+    def input_names(self) -> tuple:
+        return tuple(i.name for i in self.inputs)
+
+
+# -- reading -------------------------------------------------------------------------------------
+def platform_path(name_or_path) -> Path:
+    """The file of a shipped description by name (``"paper_ccr"``), or a path to a TOML file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise FileNotFoundError(f"no platform description at {p}")
+        return p
+    shipped = PLATFORMS / f"{name_or_path}.toml"
+    if not shipped.is_file():
+        names = sorted(f.stem for f in PLATFORMS.glob("*.toml"))
+        raise FileNotFoundError(f"no shipped platform {name_or_path!r}; shipped: {names} (or give a path to a .toml)")
+    return shipped
+
+
+def read_description(name_or_path, **overrides) -> PlatformDescription:
+    """Read and check a TOML description; ``overrides`` replace entries of its ``[parameters]``."""
+    path = platform_path(name_or_path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise DescriptionError(f"{path.name}: not valid TOML: {exc}") from None
+    raw.setdefault("name", path.stem)
+    return parse_description(raw, **overrides)
+
+
+def parse_description(raw: dict, **overrides) -> PlatformDescription:
+    """Check a description given as a dict (the TOML's structure) and build it.
+
+    Errors name the entry, e.g. ``connections 'C2': b = 'obj_end' is not a station``. Values written
+    ``"$name"`` are taken from ``[parameters]``, after ``overrides`` (an unknown keyword is a TypeError).
+    """
+    raw = dict(raw)
+    params = dict(raw.pop("parameters", {}) or {})
+    unknown = sorted(set(overrides) - set(params))
+    if unknown:
+        raise TypeError(f"unknown parameter(s) {unknown} of platform {raw.get('name')!r}; "
+                        f"its [parameters]: {sorted(params)}")
+    params.update(overrides)
+    known_top = {"name", "title", "initial_guess", "discretization", "loads", "inputs", "rods", "stations",
+                 "tendons", "point_loads", "connections", "markers", "source"}
+    for key in raw:
+        if key not in known_top:
+            raise DescriptionError(f"unknown top-level entry {key!r}; known: {sorted(known_top)}")
+    r = _Reader(params)
+    name = r.text(raw.get("name", "platform"), "name")
+
+    disc = r.table(raw.get("discretization", {}), "discretization", {"n_gauss", "zanna_order"})
+    n_gauss = r.integer(disc.get("n_gauss", 5), "discretization.n_gauss", least=1)
+    zanna = r.integer(disc.get("zanna_order", 4), "discretization.zanna_order", least=2)
+    if zanna not in (2, 4):
+        raise DescriptionError(f"discretization.zanna_order must be 2 or 4, got {zanna}")
+    loads = r.table(raw.get("loads", {}), "loads", {"gravity"})
+    gravity = r.number(loads.get("gravity", 9.81), "loads.gravity", low=0.0)
+
+    inputs = []
+    for i, e in enumerate(r.entries(raw, "inputs")):
+        where = r.where("inputs", i, e)
+        e = r.table(e, where, {"name", "unit", "range"})
+        lo, hi = r.vector(e.get("range", [-math.inf, math.inf]), f"{where}.range", 2, finite=False)
+        if not lo < hi:
+            raise DescriptionError(f"{where}: range must be [lo, hi] with lo < hi, got [{lo}, {hi}]")
+        inputs.append(InputSpec(r.text(e.get("name"), f"{where}.name"), r.text(e.get("unit", "N"), f"{where}.unit"),
+                                (lo, hi)))
+    r.unique([x.name for x in inputs], "inputs")
+
+    rods = []
+    for i, e in enumerate(r.entries(raw, "rods", required=True)):
+        where = r.where("rods", i, e)
+        e = r.table(e, where, {"name", "length", "diameter", "youngs_modulus", "poisson_ratio", "density", "strains",
+                               "base", "base_rotation", "base_rotation_vector", "base_position", "n_gauss"})
+        rname = r.text(e.get("name"), f"{where}.name")
+        nums = {k: r.number(e.get(k), f"{where}.{k}") for k in
+                ("length", "diameter", "youngs_modulus", "poisson_ratio", "density")}
+        try:
+            section = RodSection(**nums)
+        except ValueError as exc:
+            raise DescriptionError(f"{where}: {exc}") from None
+        strains = r.table(e.get("strains"), f"{where}.strains", set(STRAIN_COMPONENTS), required=True)
+        orders = [None] * 6
+        for comp, order in strains.items():
+            order = r.resolve(order)
+            if order is False or order is None:
+                continue
+            orders[STRAIN_COMPONENTS.index(comp)] = r.integer(order, f"{where}.strains.{comp}", least=0)
+        if all(o is None for o in orders):
+            raise DescriptionError(f"{where}: strains has no active component (the rod would be rigid)")
+        base = r.text(e.get("base", "world"), f"{where}.base")
+        rot, rvec = r.rotation(e.get("base_rotation"), e.get("base_rotation_vector"), f"{where}.base_rotation")
+        pos = r.vector(e.get("base_position", [0, 0, 0]), f"{where}.base_position", 3)
+        ng = e.get("n_gauss")
+        ng = None if ng is None else r.integer(ng, f"{where}.n_gauss", least=1)
+        rods.append(RodSpec(rname, section, tuple(orders), base, rot, pos, rvec, ng))
+    r.unique([x.name for x in rods], "rods")
+    rod_names = [x.name for x in rods]
+
+    stations = []
+    for i, e in enumerate(r.entries(raw, "stations")):
+        where = r.where("stations", i, e)
+        e = r.table(e, where, {"name", "rod", "X", "rotation", "rotation_vector", "position"})
+        rod = r.choice(e.get("rod"), f"{where}.rod", rod_names, "rod")
+        L = rods[rod_names.index(rod)].section.length
+        X = r.number(e.get("X"), f"{where}.X")
+        if not 0.0 <= X <= L * (1 + 1e-12):
+            raise DescriptionError(f"{where}: X = {X} m lies outside rod {rod!r} (0 to {L} m)")
+        rot, rvec = r.rotation(e.get("rotation"), e.get("rotation_vector"), f"{where}.rotation")
+        pos = r.vector(e.get("position", [0, 0, 0]), f"{where}.position", 3)
+        stations.append(StationSpec(r.text(e.get("name"), f"{where}.name"), rod, min(X, L), rot, pos, rvec))
+    r.unique([x.name for x in stations], "stations")
+    station_names = [x.name for x in stations]
+
+    # Bases: the world, a free joint, or a station of an earlier rod (so the order is a valid build order).
+    for i, rod in enumerate(rods):
+        if rod.base in ("world", "free"):
+            continue
+        where = r.where("rods", i, {"name": rod.name})
+        if rod.base not in station_names:
+            raise DescriptionError(f"{where}: base = {rod.base!r} is not 'world', 'free' or a station")
+        parent = stations[station_names.index(rod.base)].rod
+        if rod_names.index(parent) >= i:
+            raise DescriptionError(f"{where}: its base is on rod {parent!r}, which must come before it in [[rods]]")
+
+    input_names = [x.name for x in inputs]
+    tendons = []
+    for i, e in enumerate(r.entries(raw, "tendons")):
+        where = r.where("tendons", i, e)
+        e = r.table(e, where, {"name", "rod", "offset", "radius", "angle_deg", "span", "input", "sign"})
+        rod = r.choice(e.get("rod"), f"{where}.rod", rod_names, "rod")
+        L = rods[rod_names.index(rod)].section.length
+        if "offset" in e:
+            if "radius" in e or "angle_deg" in e:
+                raise DescriptionError(f"{where}: give offset = [y, z] or radius and angle_deg, not both")
+            offset = r.vector(e["offset"], f"{where}.offset", 2)
+        elif "radius" in e:
+            rad = r.number(e["radius"], f"{where}.radius", low=0.0)
+            phi = math.radians(r.number(e.get("angle_deg", 0.0), f"{where}.angle_deg"))
+            offset = (rad * math.cos(phi), rad * math.sin(phi))
+        else:
+            raise DescriptionError(f"{where}: needs offset = [y, z] or radius (and angle_deg)")
+        if math.hypot(*offset) == 0.0:
+            raise DescriptionError(f"{where}: a tendon on the backbone (zero offset) has no moment arm")
+        x0, x1 = r.vector(e.get("span", [0.0, L]), f"{where}.span", 2)
+        if not (0.0 <= x0 < x1 <= L * (1 + 1e-12)):
+            raise DescriptionError(f"{where}: span [{x0}, {x1}] m must lie within rod {rod!r} (0 to {L} m), "
+                                   "start before its end")
+        inp = r.choice(e.get("input"), f"{where}.input", input_names, "input")
+        sign = r.number(e.get("sign", 1), f"{where}.sign")
+        if sign not in (1.0, -1.0):
+            raise DescriptionError(f"{where}: sign must be 1 or -1, got {sign}")
+        tendons.append(TendonSpec(r.text(e.get("name", f"tendon{i + 1}"), f"{where}.name"), rod,
+                                  (0.0, float(offset[0]), float(offset[1])), (x0, min(x1, L)), inp, sign))
+    r.unique([x.name for x in tendons], "tendons")
+
+    point_loads = []
+    for i, e in enumerate(r.entries(raw, "point_loads")):
+        where = r.where("point_loads", i, e)
+        e = r.table(e, where, {"name", "station", "force", "moment", "frame"})
+        if r.resolve(e.get("frame", "world")) != "world":
+            raise DescriptionError(f"{where}: frame must be 'world' (the only one supported)")
+        st = r.choice(e.get("station"), f"{where}.station", station_names, "station")
+        comps = []
+        for key in ("force", "moment"):
+            vals = e.get(key, [0, 0, 0])
+            if not isinstance(vals, list) or len(vals) != 3:
+                raise DescriptionError(f"{where}.{key} must be three entries (an input name or 0 each)")
+            for v in vals:
+                v = r.resolve(v)
+                if isinstance(v, str):
+                    comps.append(r.choice(v, f"{where}.{key}", input_names, "input"))
+                elif isinstance(v, numbers.Real) and not isinstance(v, bool) and v == 0:
+                    comps.append(None)
+                else:
+                    raise DescriptionError(f"{where}.{key}: each entry is an input name or 0, got {v!r}")
+        point_loads.append(PointLoadSpec(r.text(e.get("name", f"load{i + 1}"), f"{where}.name"), st,
+                                         tuple(comps[:3]), tuple(comps[3:])))
+
+    connections = []
+    for i, e in enumerate(r.entries(raw, "connections")):
+        where = r.where("connections", i, e)
+        e = r.table(e, where, {"name", "a", "b"})
+        a = r.choice(e.get("a"), f"{where}: a", station_names, "station")
+        b = r.choice(e.get("b"), f"{where}: b", station_names, "station")
+        if stations[station_names.index(a)].rod == stations[station_names.index(b)].rod:
+            raise DescriptionError(f"{where}: a and b lie on the same rod")
+        connections.append(ConnectionSpec(r.text(e.get("name", f"C{i + 1}"), f"{where}.name"), a, b))
+    r.unique([x.name for x in connections], "connections")
+
+    markers = raw.get("markers", [])
+    if not isinstance(markers, list):
+        raise DescriptionError("markers must be a list of station names")
+    markers = tuple(r.choice(m, f"markers[{i}]", station_names, "station") for i, m in enumerate(markers))
+
+    used = {t.input for t in tendons} | {c for p in point_loads for c in p.force + p.moment if c}
+    for x in inputs:
+        if x.name not in used:
+            raise DescriptionError(f"inputs '{x.name}': drives nothing (no tendon or point load uses it)")
+    guess = raw.get("initial_guess")
+    guess = None if guess is None else r.text(guess, "initial_guess")
+    return PlatformDescription(name, tuple(rods), tuple(stations), tuple(tendons), tuple(connections),
+                               tuple(point_loads), tuple(inputs), markers, gravity, n_gauss, zanna, guess,
+                               tuple(sorted(params.items())))
+
+
+class _Reader:
+    """Typed access to the raw TOML values, resolving "$parameter" references; errors name the entry."""
+
+    def __init__(self, params: dict):
+        self.params = params
+
+    def resolve(self, v):
+        if isinstance(v, str) and v.startswith("$"):
+            if v[1:] not in self.params:
+                raise DescriptionError(f"{v!r} names no entry of [parameters] (known: {sorted(self.params)})")
+            return self.params[v[1:]]
+        return v
+
+    @staticmethod
+    def where(kind: str, i: int, e) -> str:
+        return f"{kind} '{e['name']}'" if isinstance(e, dict) and isinstance(e.get("name"), str) else f"{kind}[{i}]"
+
+    @staticmethod
+    def entries(raw: dict, key: str, required: bool = False) -> list:
+        v = raw.get(key, [])
+        if not isinstance(v, list) or not all(isinstance(e, dict) for e in v):
+            raise DescriptionError(f"{key} must be an array of tables ([[{key}]])")
+        if required and not v:
+            raise DescriptionError(f"a platform needs at least one entry in [[{key}]]")
+        return v
+
+    @staticmethod
+    def table(v, where: str, allowed: set, required: bool = False) -> dict:
+        if v is None and not required:
+            return {}
+        if not isinstance(v, dict):
+            raise DescriptionError(f"{where} must be a table")
+        extra = sorted(set(v) - allowed)
+        if extra:
+            raise DescriptionError(f"{where}: unknown entry {extra[0]!r}; known: {sorted(allowed)}")
+        return v
+
+    def text(self, v, where: str) -> str:
+        v = self.resolve(v)
+        if not isinstance(v, str) or not v:
+            raise DescriptionError(f"{where} must be a non-empty string, got {v!r}")
+        return v
+
+    def number(self, v, where: str, low: float | None = None, finite: bool = True) -> float:
+        v = self.resolve(v)
+        if v is None:
+            raise DescriptionError(f"{where} is missing")
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or (finite and not math.isfinite(v)):
+            raise DescriptionError(f"{where} must be a {'finite ' if finite else ''}number (SI units), got {v!r}")
+        if low is not None and v < low:
+            raise DescriptionError(f"{where} must be >= {low}, got {v}")
+        return float(v)
+
+    def integer(self, v, where: str, least: int) -> int:
+        v = self.resolve(v)
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < least:
+            raise DescriptionError(f"{where} must be an integer >= {least}, got {v!r}")
+        return int(v)
+
+    def vector(self, v, where: str, size: int, finite: bool = True) -> tuple:
+        v = self.resolve(v)
+        if not isinstance(v, list | tuple) or len(v) != size:
+            raise DescriptionError(f"{where} must be a list of {size} numbers, got {v!r}")
+        return tuple(self.number(x, where, finite=finite) for x in v)
+
+    def rotation(self, matrix, vector, where: str):
+        """(rows of a rotation matrix, rotation vector or None) from either form."""
+        if matrix is not None and vector is not None:
+            raise DescriptionError(f"{where}: give a rotation matrix or a rotation vector, not both")
+        if vector is not None:
+            return _IDENTITY, self.vector(vector, f"{where}_vector", 3)
+        if matrix is None:
+            return _IDENTITY, None
+        matrix = self.resolve(matrix)
+        if not isinstance(matrix, list) or len(matrix) != 3:
+            raise DescriptionError(f"{where} must be three rows of three numbers")
+        rows = tuple(self.vector(row, where, 3) for row in matrix)
+        # Orthonormal with determinant +1, to rounding: a rotation, not a reflection or a scaling.
+        for i in range(3):
+            for j in range(3):
+                dot = sum(rows[k][i] * rows[k][j] for k in range(3))
+                if abs(dot - (i == j)) > 1e-9:
+                    raise DescriptionError(f"{where} is not a rotation matrix (columns not orthonormal)")
+        a, b, c = rows
+        det = (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+               + a[2] * (b[0] * c[1] - b[1] * c[0]))
+        if det < 0:
+            raise DescriptionError(f"{where} is a reflection (determinant -1), not a rotation")
+        return rows, None
+
+    def choice(self, v, where: str, names: list, kind: str) -> str:
+        v = self.resolve(v)
+        if v not in names:
+            raise DescriptionError(f"{where} = {v!r} is not a known {kind}; known: {names}")
+        return v
+
+    @staticmethod
+    def unique(names: list, kind: str) -> None:
+        seen = set()
+        for n in names:
+            if n in seen:
+                raise DescriptionError(f"{kind}: the name {n!r} is used twice")
+            seen.add(n)
