@@ -14,14 +14,13 @@ profile = None  # "full" or "smoke"; None -> $CCR_PROFILE, else "full"
 
 # %%
 import dataclasses
-import math
 
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
 
-from ccrlib import arch_guess, make_platform, solve_equilibrium
+from ccrlib import arch_guess, load_platform, make_platform, solve_equilibrium
 from ccrlib.study.benchmark import time_call
 from ccrlib.study.plots import plot_chain_3d, plot_chain_side, save_figure
 from ccrlib.study.profiles import get_profile
@@ -36,7 +35,7 @@ print("profile:", P.name)
 #
 # Two 0.4 m spring-steel arms stand vertically 629 mm apart; a 0.22 m Nitinol rod is clamped
 # to both tips. The numbers are the paper's (Sec. V-A) where it gives them and the study's stated
-# choices where it does not; `ccrlib.platform.PlatformParameters` lists them all. The model with
+# choices where it does not; `ccrlib.model.platform.PlatformParameters` lists them all. The model with
 # the paper's discretization has n = 16 generalised coordinates: for each arm, bending about its
 # local y and z axes, each linear along the arm (Legendre P0 and P1); for the object, constant
 # bending about y and z; and the six SE(3) exponential coordinates of the object's free joint.
@@ -51,6 +50,19 @@ print("coordinates:", {k: (v.start, v.stop) for k, v in model.slices.items()})
 print("arm basis columns:", model.bases_of_rods["CR1"].columns)
 print("object basis columns:", model.bases_of_rods["obj"].columns)
 params
+
+
+# %% [markdown]
+# The platform is data: `ccrlib/platforms/paper_ccr.toml` describes its rods and their bases, the
+# named stations (markers, tips), the tendons and the inputs that drive them, and the two
+# connections; `load_platform("paper_ccr")` builds the same model as `make_platform()`, and any
+# other description (README, "Describing your own platform") goes through the same code.
+
+# %%
+from_file = load_platform("paper_ccr")
+print("same description as make_platform():", from_file.description == model.description)
+print("inputs:", from_file.input_names, "| markers:", from_file.marker_names)
+print("stations:", from_file.station_names)
 
 # %% [markdown]
 # ## Kinematics (eqs. 2–5)
@@ -187,7 +199,7 @@ for cfg in configs:
     results.append((cfg, m, s, m.markers(s.q)))
 ref_markers = results[-1][3]
 rows = []
-for cfg, m, s, mk in results:
+for cfg, m, _s, mk in results:
     pos_err = (mk - ref_markers).norm(dim=-1) * 1e3
     disp_err = ((mk - mk[0]) - (ref_markers - ref_markers[0])).norm(dim=-1)[1:] * 1e3
     rows.append({"arm order": cfg["arm_order"], "object order": cfg["object_order"],
@@ -213,7 +225,8 @@ save_figure(fig, "01_discretization_study")
 plt.show()
 paper_row = conv.iloc[0]
 print(f"The paper's 16-coordinate model is off by {paper_row['max position error, all inputs [mm]']:.3f} mm in marker "
-      f"position and {paper_row['max displacement error [mm]']:.3f} mm in marker displacement (largest over the probes).")
+      f"position and {paper_row['max displacement error [mm]']:.3f} mm in marker displacement "
+      "(largest over the probes).")
 
 # %% [markdown]
 # ## Speed of the residual (a benchmark, not a test)

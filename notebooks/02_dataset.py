@@ -20,12 +20,11 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ccrlib import make_platform, solve_equilibrium
-from ccrlib.study.benchmark import torch_threads
+from ccrlib import make_platform, solve_equilibrium, solve_lm_baseline
 from ccrlib.data.datasets import benchmark_inputs, experimental_config, load_or_generate, simulation_config
+from ccrlib.study.benchmark import torch_threads
 from ccrlib.study.plots import save_figure
 from ccrlib.study.profiles import get_profile
-from ccrlib import solve_lm_baseline
 from ccrlib.study.tables import write_table
 
 P = get_profile(profile)

@@ -14,7 +14,7 @@
 #   of the collocation inputs (`P.sweep_collocation_batch` of `P.sweep_collocation`), weighted so
 #   that the loss is an unbiased estimate of the loss over all of them, at about half the cost.
 #
-# Metric definitions are in `ccrlib/metrics.py`: relative ℓ2 error = 100 ‖Q̂ − Q‖_F / ‖Q‖_F over the
+# Metric definitions are in `ccrlib/learn/metrics.py`: relative ℓ2 error = 100 ‖Q̂ − Q‖_F / ‖Q‖_F over the
 # evaluation set (all inputs not used for training, noise-free).
 
 # %% tags=["parameters"]
@@ -31,13 +31,13 @@ import torch
 
 from ccrlib import make_platform
 from ccrlib.data.datasets import load_or_generate, simulation_config
+from ccrlib.learn.networks import NetworkConfig, ShapeNetwork, n_parameters
+from ccrlib.learn.sweep import SweepTask, run_sweep, training_subset
+from ccrlib.learn.training import balanced_weights, gradient_norms
 from ccrlib.paper import paper_table, paper_values
 from ccrlib.study.plots import save_figure
 from ccrlib.study.profiles import get_profile
-from ccrlib.learn.sweep import SweepTask, run_sweep, training_subset
 from ccrlib.study.tables import write_table
-from ccrlib.learn.training import balanced_weights, gradient_norms
-from ccrlib.learn.networks import NetworkConfig, ShapeNetwork, n_parameters
 
 P = get_profile(profile)
 torch.set_num_threads(2)
@@ -96,7 +96,8 @@ write_table(runs, "03_runs")
 print(f"{len(tasks)} training runs in {sweep_seconds / 60:.1f} min on {P.sweep_jobs} workers")
 print("median training time per run [s]:", runs.groupby("kind")["train_seconds"].median().round(1).to_dict())
 print("training time of a PINN at N_d = 140 [s]:",
-      runs.query("kind == 'pinn' and n_data == 140")["train_seconds"].describe()[["min", "50%", "max"]].round(1).to_dict())
+      runs.query("kind == 'pinn' and n_data == 140")["train_seconds"]
+      .describe()[["min", "50%", "max"]].round(1).to_dict())
 
 # %% [markdown]
 # ## Absolute values (Fig. 3)
@@ -165,9 +166,11 @@ def pm(mean, std):
 
 view = pd.DataFrame({
     "N_d": table2.n_data, "noise": (100 * table2.noise).astype(int).astype(str) + "%", "model": table2.model,
-    "rel. l2 red. [%]": [pm(a, b) for a, b in zip(table2["rel_l2_pct red. mean [%]"], table2["rel_l2_pct red. std [%]"])],
+    "rel. l2 red. [%]": [pm(a, b) for a, b in zip(table2["rel_l2_pct red. mean [%]"],
+                                                  table2["rel_l2_pct red. std [%]"])],
     "paper": table2["paper: rel_l2 red. [%]"],
-    "E_phys red. [%]": [pm(a, b) for a, b in zip(table2["mean_E_phys red. mean [%]"], table2["mean_E_phys red. std [%]"])],
+    "E_phys red. [%]": [pm(a, b) for a, b in zip(table2["mean_E_phys red. mean [%]"],
+                                                 table2["mean_E_phys red. std [%]"])],
     "paper ": table2["paper: E_phys red. [%]"],
     "e red. [%]": [pm(a, b) for a, b in zip(table2["mean_e red. mean [%]"], table2["mean_e red. std [%]"])],
     "paper  ": table2["paper: e red. [%]"],
@@ -184,8 +187,10 @@ view
 absolute_view = summary.assign(
     noise=(100 * summary.eta).astype(int).astype(str) + "%",
     **{"rel. l2 [%]": [f"{a:.4f} ± {b:.4f}" for a, b in zip(summary["rel_l2_pct mean"], summary["rel_l2_pct std"])],
-       "response error [%]": [pm(a, b) for a, b in zip(summary["response_rel_pct mean"], summary["response_rel_pct std"])],
-       "marker RMSE [mm]": [f"{a:.3f} ± {b:.3f}" for a, b in zip(summary["marker_rmse_mm mean"], summary["marker_rmse_mm std"])]},
+       "response error [%]": [pm(a, b) for a, b in zip(summary["response_rel_pct mean"],
+                                                       summary["response_rel_pct std"])],
+       "marker RMSE [mm]": [f"{a:.3f} ± {b:.3f}" for a, b in zip(summary["marker_rmse_mm mean"],
+                                                                summary["marker_rmse_mm std"])]},
 )[["n_data", "noise", "kind", "rel. l2 [%]", "response error [%]", "marker RMSE [mm]"]]
 write_table(absolute_view, "03_absolute_view")
 absolute_view

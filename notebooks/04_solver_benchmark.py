@@ -7,7 +7,7 @@
 # the paper does not have: the PINN's prediction refined by a few Newton steps, which should give
 # the solver's accuracy at close to the network's cost.
 #
-# Split (stated once, `ccrlib.data.split_indices`): a seeded 70 / 15 / 15 % partition of the
+# Split (stated once, `ccrlib.data.datasets.split_indices`): a seeded 70 / 15 / 15 % partition of the
 # 11⁴ grid into training, validation (model selection) and test; the 30 benchmark inputs come from
 # the test part, which takes no part in training or selection.
 
@@ -24,18 +24,16 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ccrlib import make_platform, solve_equilibrium
-from ccrlib import paths
-from ccrlib.study.benchmark import time_call, torch_threads
-from ccrlib.data.datasets import benchmark_inputs, input_grid, load_or_generate, simulation_config, split_indices
+from ccrlib import make_platform, paths, solve_equilibrium, solve_lm_baseline
+from ccrlib.data.datasets import benchmark_inputs, load_or_generate, simulation_config, split_indices
 from ccrlib.learn.metrics import evaluate_predictions, relative_l2, residual_norms
 from ccrlib.learn.networks import fast_predictor, folded_network, load_model, save_model
+from ccrlib.learn.training import TrainingConfig, train_network
 from ccrlib.paper import paper_table
+from ccrlib.study.benchmark import time_call, torch_threads
 from ccrlib.study.plots import save_figure
 from ccrlib.study.profiles import get_profile
-from ccrlib import solve_lm_baseline
 from ccrlib.study.tables import write_table
-from ccrlib.learn.training import TrainingConfig, train_network
 
 P = get_profile(profile)
 torch.set_num_threads(2)
@@ -207,7 +205,8 @@ with torch_threads(1):      # one input at a time: a second thread only adds syn
     for k in range(k_b):
         nb = solve_equilibrium(model, neighbour_u[k])
         for name, start in (("cold", None), ("warm", nb), ("hybrid", q_pinn[k])):
-            t = time_call(lambda: solve_equilibrium(model, U_b[k], q0=start), repeats=P.solver_benchmark_repeats, warmup=1)
+            t = time_call(lambda: solve_equilibrium(model, U_b[k], q0=start), repeats=P.solver_benchmark_repeats,
+                          warmup=1)
             rows[name].append(t.median)
             q_out[name].append(solve_equilibrium(model, U_b[k], q0=start).q)
     lm = solve_lm_baseline(model, U_b, q0=neighbours.q[0])
@@ -261,7 +260,8 @@ paper3
 U_grid = u_all
 with torch.inference_mode():
     t_batch = time_call(lambda: fast(U_grid), repeats=5, warmup=1)
-print(f"{len(U_grid)} predictions in {t_batch.median * 1e3:.1f} ms: {len(U_grid) / t_batch.median:,.0f} predictions per second")
+print(f"{len(U_grid)} predictions in {t_batch.median * 1e3:.1f} ms: "
+      f"{len(U_grid) / t_batch.median:,.0f} predictions per second")
 speedups = table3.set_index("method").speedup_vs_lm
 paper_t3 = paper_table("table3").set_index("method").median_time_ms
 print(f"speed-up over the paper's LM solver (ours) of one PINN prediction: plain PyTorch "

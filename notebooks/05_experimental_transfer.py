@@ -28,20 +28,29 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ccrlib import make_platform
-
-from ccrlib import paths
+from ccrlib import make_platform, paths
 from ccrlib.data.datasets import experimental_config, load_or_generate
 from ccrlib.data.proxy import HardwareProxy, load_or_record_proxy
 from ccrlib.data.recording import MARKER_NAMES, group_split, load_recording, split_sizes
 from ccrlib.learn.networks import n_parameters
+from ccrlib.learn.transfer import (
+    TERMS,
+    FineTuneConfig,
+    PretrainConfig,
+    effective_gradient_ratios,
+    fine_tune,
+    fine_tuning_weights,
+    marker_metrics,
+    paper_weights,
+    pretrain,
+    recording_transfer_data,
+    save_transfer_model,
+    simulation_transfer_data,
+)
 from ccrlib.paper import paper_table, paper_values
 from ccrlib.study.plots import save_figure
 from ccrlib.study.profiles import get_profile
 from ccrlib.study.tables import write_table
-from ccrlib.learn.transfer import (TERMS, FineTuneConfig, PretrainConfig, effective_gradient_ratios, fine_tune,
-                             fine_tuning_weights, marker_metrics, paper_weights, pretrain, recording_transfer_data,
-                             save_transfer_model, simulation_transfer_data)
 
 P = get_profile(profile)
 # One thread: the steps here are small (mini-batches of 64, physics on a few samples), so a second
@@ -73,9 +82,11 @@ pretrained = {}
 for weights in ("paper", "calibrated"):
     cfg = PretrainConfig(supervised_epochs=P.transfer_epochs[0], physics_epochs=P.transfer_epochs[1], weights=weights)
     pretrained[weights] = pretrain(model, ref, sim_parts["train"], sim_parts["validation"], cfg, progress=True)
-    print(f"{weights} weights: {pretrained[weights].seconds:.1f} s, selected epoch {pretrained[weights].selected_epoch}")
+    print(f"{weights} weights: {pretrained[weights].seconds:.1f} s, "
+          f"selected epoch {pretrained[weights].selected_epoch}")
 net_sim = pretrained["paper"].net
-print(f"trainable parameters: {n_parameters(net_sim)} (paper: {paper_values()['simulation_pretraining']['n_parameters']})")
+print(f"trainable parameters: {n_parameters(net_sim)} "
+      f"(paper: {paper_values()['simulation_pretraining']['n_parameters']})")
 pretrained_path = save_transfer_model(net_sim, paths.models_dir() / "transfer_pretrained.pt")
 print("saved to", pretrained_path.relative_to(paths.results_dir()))
 
@@ -126,7 +137,8 @@ if recording is None:
     rec, reused = load_or_record_proxy(proxy, model, P.dataset_levels, progress=True)
     mismatch = pd.DataFrame(proxy.mismatch_table(model))
     write_table(mismatch, "05_proxy_mismatches")
-    print(f"hardware proxy recording ({'cached' if reused else 'recorded'}): {Path(rec.source).name} in the data folder")
+    print(f"hardware proxy recording ({'cached' if reused else 'recorded'}): "
+          f"{Path(rec.source).name} in the data folder")
     display(mismatch)
 else:
     rec = load_recording(recording)          # indexed on the experimental grid (u1..u3 on the levels, u4 = 0)
@@ -201,7 +213,8 @@ for name, (alpha, which) in variants.items():
             models[name], predictions[name] = res, p_hat
 runs = pd.DataFrame(runs)
 write_table(runs, "05_finetuning_runs", float_format="{:.4g}")
-runs.groupby("model")[["rmse_mm", "mean_error_mm", "max_error_mm", "r2", "within_1mm_pct", "seconds"]].agg(["mean", "std"])
+columns = ["rmse_mm", "mean_error_mm", "max_error_mm", "r2", "within_1mm_pct", "seconds"]
+runs.groupby("model")[columns].agg(["mean", "std"])
 
 # %%
 save_transfer_model(models["after fine-tuning"].net, paths.models_dir() / "transfer_finetuned.pt")

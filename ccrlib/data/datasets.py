@@ -72,6 +72,7 @@ class DatasetConfig:
     solver: str = "solve_equilibrium (Newton on the KKT system, tangent-predictor continuation)"
 
     def to_dict(self) -> dict:
+        """The configuration as plain JSON-able data (the model overrides as a dict)."""
         d = dataclasses.asdict(self)
         d["model"] = dict(self.model)
         return d
@@ -82,6 +83,7 @@ class DatasetConfig:
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
     def path(self) -> Path:
+        """The cache file of this configuration: ``<data>/<name>-<digest>.npz``."""
         return paths.data_dir() / f"{self.name}-{self.digest()}.npz"
 
 
@@ -143,6 +145,7 @@ class Dataset:
 
     @property
     def accepted(self) -> np.ndarray:
+        """(N,) bool: converged and both residual norms below ``accept_tol``."""
         a = self.arrays
         tol = self.config.accept_tol
         return a["converged"] & (a["E_phys_norm"] < tol) & (a["e_norm"] < tol)

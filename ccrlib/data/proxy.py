@@ -133,6 +133,8 @@ class HardwareProxy:
         ]
 
     def digest(self, nominal, levels) -> str:
+        """Hash of everything that determines a recording: this proxy, the nominal model's parameters,
+        the input levels and the code (12 hex digits)."""
         from .datasets import code_version
 
         blob = json.dumps({"proxy": dataclasses.asdict(self), "nominal": dataclasses.asdict(nominal.params),

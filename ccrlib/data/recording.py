@@ -77,6 +77,7 @@ def pair_displacements(model, q: torch.Tensor, q_zero: torch.Tensor) -> torch.Te
 
     Args:
         q: configurations (..., n); q_zero: the zero-input configuration (n,).
+
     Returns:
         (..., n_u) [m], pairs in the order of u (CR1 0/180, CR1 90/270, CR2 0/180, CR2 90/270).
     """
@@ -168,8 +169,10 @@ def load_recording(path, levels=PAPER_LEVELS) -> Recording:
     Args:
         path: the CSV file.
         levels: the experimental grid's input levels [N], which the ``input_id`` values index.
+
     Returns:
         a :class:`Recording` in SI units.
+
     Raises:
         RecordingError naming the line and column of the first problem: a missing or duplicated
         column, a column in the wrong unit, a non-numeric or missing value (a missing marker),
@@ -384,8 +387,10 @@ def group_split(groups, sizes, seed: int = 0, keep_in_first=None) -> dict[str, n
         groups: (N,) group label of each row (the input identifier); a row per group for no groups.
         sizes: (n_train, n_validation, n_test), summing to N.
         keep_in_first: optional group label always kept in training (the zero-input reference).
+
     Returns:
         {"train", "validation", "test"}: sorted row indices.
+
     Raises:
         ValueError when the sizes do not sum to N or cannot be met with whole groups.
     """

@@ -109,7 +109,7 @@ class ShapeNetwork(nn.Module):
         return (q - self.q_mean) / self.q_std
 
     def destandardize(self, q_std: torch.Tensor) -> torch.Tensor:
-        """q = mu_q + sigma_q q~."""
+        """Q = mu_q + sigma_q q~."""
         return self.q_mean + self.q_std * q_std
 
     def forward(self, u_scaled: torch.Tensor) -> torch.Tensor:
@@ -247,7 +247,7 @@ class FastPredictor:
         return _rebuild_fast_predictor, self._folded
 
     def __call__(self, u) -> np.ndarray:
-        """u (n_inputs,) or (..., n_inputs) [N] (array, list or tensor) -> a new array q (n_outputs,)
+        """U (n_inputs,) or (..., n_inputs) [N] (array, list or tensor) -> a new array q (n_outputs,)
         or (..., n_outputs)."""
         if type(u) is not np.ndarray or u.shape != self._shape:
             return self._other(u)

@@ -114,7 +114,7 @@ def balanced_weights(g: dict[str, float]) -> tuple[float, float]:
 
 # eq. (28)
 def add_label_noise(q: torch.Tensor, eta: float, generator: torch.Generator) -> torch.Tensor:
-    """q + eps, eps_k ~ N(0, eta^2 sigma_k^2) with sigma_k the std of the clean labels q (N, n)."""
+    """Q + eps, eps_k ~ N(0, eta^2 sigma_k^2) with sigma_k the std of the clean labels q (N, n)."""
     if eta < 0:
         raise ValueError(f"eta must be >= 0, got {eta}")
     sigma = q.std(dim=0)

@@ -79,12 +79,15 @@ class TransferNetwork(nn.Module):
         return self.head_p(h), self.head_q(h)
 
     def standardize_dl(self, dl):
+        """Tendon displacements [m] to the network's standardised input."""
         return (dl - self.dl_mean) / self.dl_std
 
     def standardize_dp(self, dp):
+        """Marker displacements [m] to the network's standardised output."""
         return (dp - self.dp_mean) / self.dp_std
 
     def standardize_q(self, q):
+        """Coordinates q to the network's standardised q output."""
         return (q - self.q_mean) / self.q_std
 
     def physical(self, dl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -127,6 +130,7 @@ class TransferData:
         return len(self.dl)
 
     def subset(self, rows) -> "TransferData":
+        """The samples ``rows`` (indices) of this data set."""
         rows = torch.as_tensor(np.asarray(rows), dtype=torch.long)
         return TransferData(self.dl[rows], self.dp[rows], self.u[rows], None if self.q is None else self.q[rows],
                             self.label)
@@ -188,6 +192,7 @@ def loss_terms(model, net: TransferNetwork, ref: Reference, dl, dp=None, u=None,
         dl (N, 3) [m]; dp (N, 24) [m] labels of L_p; u (N, 4) [N] for L_phys; q (N, 16) labels of
         L_q; q_ref (N, 16): the frozen pretrained network's standardised q (L_q,ref, fine-tuning).
         physics_rows: rows on which the physics terms (fk, l, eq, con) are evaluated; None = none.
+
     Returns:
         {"p", "q", "fk", "l", "eq", "con"}: the terms that could be evaluated.
     """
@@ -257,6 +262,7 @@ def effective_gradient_ratios(model, net: TransferNetwork, ref: Reference, data:
         weights: {"p", "q", "fk", "l", "eq", "con"} -> weight.
         q_ref: (N, 16) standardised q labels of L_q (fine-tuning: the frozen pretrained network's,
             so that g_q = 0 at its start); None = ``data.q`` (pretraining).
+
     Returns:
         {term: {"weight", "scale", "grad_norm", "effective_ratio"}}.
     """

@@ -228,7 +228,7 @@ class ChainModel:
 
     # -- input checks ---------------------------------------------------------------------------
     def check_q(self, q, name: str = "q") -> torch.Tensor:
-        """q as a float64 tensor (..., n); a ValueError naming ``name`` for a wrong shape, NaN or inf."""
+        """Q as a float64 tensor (..., n); a ValueError naming ``name`` for a wrong shape, NaN or inf."""
         q = torch.as_tensor(q, dtype=_F64)
         if q.ndim == 0 or q.shape[-1] != self.n:
             raise ValueError(f"{name} must have shape (..., {self.n}), got {tuple(q.shape)}")
@@ -237,7 +237,7 @@ class ChainModel:
         return q
 
     def check_u(self, u, name: str = "u") -> torch.Tensor:
-        """u as a float64 tensor (..., n_u) [inputs' units]; a ValueError for a wrong shape, NaN or inf."""
+        """U as a float64 tensor (..., n_u) [inputs' units]; a ValueError for a wrong shape, NaN or inf."""
         u = torch.as_tensor(u, dtype=_F64)
         if u.ndim == 0 or u.shape[-1] != self.n_u:
             raise ValueError(f"{name} must have shape (..., {self.n_u}) (inputs {list(self.input_names)}), "
@@ -247,7 +247,7 @@ class ChainModel:
         return u
 
     def check_lam(self, lam, name: str = "lam") -> torch.Tensor:
-        """lambda as a float64 tensor (..., n_c); a ValueError for a wrong shape, NaN or inf."""
+        """Lambda as a float64 tensor (..., n_c); a ValueError for a wrong shape, NaN or inf."""
         lam = torch.as_tensor(lam, dtype=_F64)
         if lam.ndim == 0 or lam.shape[-1] != self.n_c:
             raise ValueError(f"{name} must have shape (..., {self.n_c}), got {tuple(lam.shape)}")
@@ -524,7 +524,7 @@ class ChainModel:
         return -(w * (p @ self.gravity_vector)).sum((-1, -2))
 
     def generalized_force(self, q, u, st: ChainState | None = None) -> torch.Tensor:
-        """f = B_q u + F_g - K q, the unconstrained static imbalance (eq. 10). Returns (..., n).
+        """F = B_q u + F_g - K q, the unconstrained static imbalance (eq. 10). Returns (..., n).
 
         ``st``: the state at q, if already computed (``state(q)``); q is then not used."""
         u = self.check_u(u)
@@ -538,7 +538,7 @@ class ChainModel:
         return self.force_block(st, u)
 
     def force_block(self, st: ChainState, u: torch.Tensor) -> torch.Tensor:
-        """f = B_q u + F_g - K q at a state, without checks (contract kernel). Returns (..., n)."""
+        """F = B_q u + F_g - K q at a state, without checks (contract kernel). Returns (..., n)."""
         return self.actuation_block(st.q, u, st) + self.gravity_block(st) - st.q @ self.K
 
     def projector(self, q) -> torch.Tensor:

@@ -50,10 +50,10 @@ class StaticModel(Protocol):
 
     # -- checked -----------------------------------------------------------------------------
     def check_q(self, q, name: str = "q") -> torch.Tensor:
-        """q as float64 (..., n); ValueError for a wrong shape or a non-finite entry."""
+        """Q as float64 (..., n); ValueError for a wrong shape or a non-finite entry."""
 
     def check_u(self, u, name: str = "u") -> torch.Tensor:
-        """u as float64 (..., n_u); ValueError for a wrong shape or a non-finite entry."""
+        """U as float64 (..., n_u); ValueError for a wrong shape or a non-finite entry."""
 
     def residual(self, q, u) -> torch.Tensor:
         """E = [E_phys; e] (eq. 18): (..., n + n_c)."""
@@ -78,7 +78,7 @@ class StaticModel(Protocol):
         """``state`` without checks."""
 
     def force_block(self, st, u: torch.Tensor) -> torch.Tensor:
-        """f = B_q u + F_g - K q (eq. 10) at a state: (..., n)."""
+        """F = B_q u + F_g - K q (eq. 10) at a state: (..., n)."""
 
     def actuation_block(self, q: torch.Tensor, u: torch.Tensor, st=None) -> torch.Tensor:
         """B_q(q) u without checks: (..., n)."""

@@ -175,13 +175,16 @@ class PlatformDescription:
     parameters: tuple = field(default=(), compare=False)   # (name, value) as resolved, for reports
 
     def rod(self, name: str) -> RodSpec:
+        """The rod named ``name``."""
         return next(r for r in self.rods if r.name == name)
 
     def station(self, name: str) -> StationSpec:
+        """The station named ``name``."""
         return next(s for s in self.stations if s.name == name)
 
     @property
     def input_names(self) -> tuple:
+        """The inputs' names, in the order of u."""
         return tuple(i.name for i in self.inputs)
 
 
@@ -377,10 +380,28 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
         raise DescriptionError("markers must be a list of station names")
     markers = tuple(r.choice(m, f"markers[{i}]", station_names, "station") for i, m in enumerate(markers))
 
-    used = {t.input for t in tendons} | {c for p in point_loads for c in p.force + p.moment if c}
+    # Units: what an input drives fixes its unit (a tendon tension or a force in N, a moment in N m).
+    need = {}
+    for t in tendons:
+        need.setdefault(t.input, []).append(("N", f"tendons '{t.name}'"))
+    for p in point_loads:
+        for c in p.force:
+            if c:
+                need.setdefault(c, []).append(("N", f"point_loads '{p.name}'.force"))
+        for c in p.moment:
+            if c:
+                need.setdefault(c, []).append(("N m", f"point_loads '{p.name}'.moment"))
     for x in inputs:
-        if x.name not in used:
+        if x.name not in need:
             raise DescriptionError(f"inputs '{x.name}': drives nothing (no tendon or point load uses it)")
+        for unit, user in need[x.name]:
+            if x.unit.replace("*", " ").replace(".", " ") != unit:
+                raise DescriptionError(f"inputs '{x.name}': unit {x.unit!r} is inconsistent with its use by {user}, "
+                                       f"which needs {unit!r}")
+    for rod in rods:
+        if rod.section.diameter >= rod.section.length:
+            raise DescriptionError(f"rods '{rod.name}': diameter {rod.section.diameter} m is not smaller than its "
+                                   f"length {rod.section.length} m (not a slender rod; lengths are in metres)")
     guess = raw.get("initial_guess")
     guess = None if guess is None else r.text(guess, "initial_guess")
     return PlatformDescription(name, tuple(rods), tuple(stations), tuple(tendons), tuple(connections),

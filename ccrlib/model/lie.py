@@ -336,7 +336,7 @@ def dexp_coefficients(xi: torch.Tensor) -> torch.Tensor:
 
 
 def _batch_last(xi: torch.Tensor, Y: torch.Tensor, lead) -> tuple[list, list]:
-    """xi (..., k) and Y (..., 6, m) broadcast to ``lead``, as lists of their rows in (m, B) layout.
+    """Xi (..., k) and Y (..., 6, m) broadcast to ``lead``, as lists of their rows in (m, B) layout.
 
     The rows of Y are contiguous (m, B) tensors and those of xi (B,) expanded to (m, B) (so that
     the products below need no broadcast reductions in their backward pass). The small-matrix
