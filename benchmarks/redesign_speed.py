@@ -84,11 +84,13 @@ def training_step_time(model, pinn) -> tuple[float, float]:
     """Median time [s] of one Adam step of data + physics losses on fixed batches, and the last loss."""
     import torch
 
-    try:
+    import ccrlib
+
+    # Decided by the tree's files, not by trying the import: an editable install of the other tree
+    # in the same venv would otherwise answer for ccrlib.learn.
+    if (Path(ccrlib.__file__).parent / "learn").is_dir():
         from ccrlib.learn import networks, training  # the redesigned layout
-    except ModuleNotFoundError as exc:
-        if exc.name != "ccrlib.learn":
-            raise
+    else:
         from ccrlib import networks, training  # the flat layout before it
 
     f64 = torch.float64

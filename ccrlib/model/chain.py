@@ -321,10 +321,9 @@ class ChainModel:
         e = log_se3(gBA).reshape(*lead, self.n_c)
         if not jacobian:
             return ChainState(q, q_loc, bases, g_rel, None, None, e, None)
-        # (Products with constant matrices are written so that torch folds them into one matrix
-        # product over the batch, rather than a batched product of many small matrices.)
-        JA = torch.stack([self._end_jacobian(g_rel, Y, J_base, end) for end in self._ends_a], dim=-3)
-        JB = torch.stack([self._end_jacobian(g_rel, Y, J_base, end) for end in self._ends_b], dim=-3)
+        J = self._end_jacobians(g_rel, Y, J_base, self._ends_a + self._ends_b)
+        C = len(self._ends_a)
+        JA, JB = torch.stack(J[:C], dim=-3), torch.stack(J[C:], dim=-3)
         A = (Ad(gBA) @ JA - JB).reshape(*lead, self.n_c, self.n)
         return ChainState(q, q_loc, bases, g_rel, Y, T_free, e, A, J_base)
 
@@ -348,6 +347,35 @@ class ChainModel:
         r, s, off = end
         J = self._station_jacobian(g_rel, Y, J_base, r, s)
         return J if off is None else torch.einsum("ij,...jn->...in", Ad_inv(off), J)
+
+    def _end_jacobians(self, g_rel, Y, J_base, ends) -> list[torch.Tensor]:
+        """Body Jacobians (..., 6, n) of several station frames at once (the connections' ends).
+
+        The rods' own parts are one product over all ends (products with constant matrices are
+        written so that torch folds them into one matrix product over the batch, rather than a
+        batched product of many small matrices); at a rod's tip, the sum of all its steps (padded
+        steps are zero)."""
+        Y_tip = Y.sum(-3)                                                       # (..., R, 6, m)
+        moving = [(r, s) for r, s, _ in ends if s > 0]
+        own = None
+        if moving:
+            g = torch.stack([g_rel[..., r, s, :, :] for r, s in moving], dim=-3)
+            Js = torch.stack([Y_tip[..., r, :, :] if s == self.tips[r] else Y[..., r, :s, :, :].sum(-3)
+                              for r, s in moving], dim=-3)
+            rods = torch.tensor([r for r, _ in moving])
+            own = torch.einsum("...eim,emn->...ein", Ad_inv_apply(g, Js), self.selection[rods])
+        out, k = [], 0
+        for r, s, off in ends:
+            Jb = J_base[r]
+            if s == 0:
+                J = Jb if Jb is not None else g_rel.new_zeros((*g_rel.shape[:-4], 6, self.n))
+            else:
+                J = own[..., k, :, :]
+                k += 1
+                if Jb is not None:
+                    J = J + Ad_inv(g_rel[..., r, s, :, :]) @ Jb
+            out.append(J if off is None else torch.einsum("ij,...jn->...in", Ad_inv(off), J))
+        return out
 
     def jacobian_at(self, st: ChainState, rod: int, station: int) -> torch.Tensor:
         """Body Jacobian of one station of one rod w.r.t. all of q (eq. 5). Returns (..., 6, n)."""

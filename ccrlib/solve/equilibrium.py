@@ -175,9 +175,13 @@ def _jacobian_table(model, ref: ReferenceEquilibrium, h: float = 1e-7) -> torch.
     bad = norm > 1e-12
     if bad.any():
         idx = bad.nonzero()[:, 0]
-        xi, norm_i = _load_stepping(model, ref, u[idx], 1e-12, 50)
-        x[idx] = xi
+        q, lam, norm_i, _ = _newton_exact(model, x[idx, :n], x[idx, n:], u[idx], 1e-12, 50)
+        x[idx] = torch.cat([q, lam], dim=-1)
         norm[idx] = norm_i
+    bad = norm > 1e-12
+    if bad.any():                   # far from the reference (large or unusual inputs): load stepping
+        idx = bad.nonzero()[:, 0]
+        x[idx], norm[idx] = _load_stepping(model, ref, u[idx], 1e-12, 50)
     if not bool((norm < 1e-9).all()):
         raise RuntimeError("the equilibria of the Jacobian table's nodes did not converge")
     q, lam = x[:, :n], x[:, n:]
