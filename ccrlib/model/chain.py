@@ -161,8 +161,11 @@ class ChainModel:
                 self._base_kind.append(rod.base)
                 self._base_parent.append(None)
             else:
+                # Carried by a station: the station's own offset frame, then the rod's base offset.
                 self._base_kind.append("station")
-                self._base_parent.append(self.station_index(rod.base))
+                r_p, s_p, off_p = self._end(rod.base)
+                self._base_parent.append((r_p, s_p))
+                pose = pose if off_p is None else off_p @ pose
             self._base_pose.append(pose)
         self._fixed_bases = {r: self._base_pose[r] for r in range(R) if self._base_kind[r] == "world"}
 
@@ -638,7 +641,8 @@ class ChainModel:
             # Large batches in blocks: the intermediate tensors then stay cache-sized (about 20 %
             # faster on 2 cores for the 11^4 grid), and memory stays bounded.
             c = self.batch_block
-            qf, uf = q.expand(*batch, self.n).reshape(-1, self.n), u.expand(*batch, self.n_u).reshape(-1, self.n_u)
+            B = math.prod(batch)
+            qf, uf = q.expand(*batch, self.n).reshape(B, self.n), u.expand(*batch, self.n_u).reshape(B, self.n_u)
             out = torch.cat([self.residual_block(qf[i:i + c], uf[i:i + c]) for i in range(0, len(qf), c)])
             return out.reshape(*batch, -1)
         return self.residual_block(q, u)

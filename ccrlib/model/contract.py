@@ -1,8 +1,10 @@
 """The model contract: what solvers, trainers and plots may use of a static model, written down once.
 
-:class:`~ccrlib.model.chain.ChainModel` implements it for every platform description; anything else
-that implements it (a reduced model, a wrapper) works with ``ccrlib.solve``, ``ccrlib.learn`` and
-``ccrlib.study`` unchanged. Shapes: q (..., n), u (..., n_u), lam (..., n_c), all float64; the
+:class:`~ccrlib.model.chain.ChainModel` implements it for every platform description. The solvers'
+iterations, the training losses and Sec. V's transfer use nothing else of a model; a model's
+structure (``rod_names``, ``slices``, ``bases_of_rods``, ``free_rods``, ``closure_error``, the named
+stations) is also used by the initial guesses of ``ccrlib.solve.guesses`` and by the plots, which
+therefore need a ChainModel. Shapes: q (..., n), u (..., n_u), lam (..., n_c), all float64; the
 leading dimensions are batch dimensions and broadcast. Units: SI (m, rad, N, N m, J).
 
 Two kinds of method:
@@ -33,13 +35,14 @@ class StaticModel(Protocol):
             are meant for. marker_names: the marker stations, in the order of ``markers``.
         station_names: every named station (``frame`` accepts each).
         description: the platform description (hashable; it keys the solvers' caches).
-        batch_block: samples per block of ``residual_batched``.
+        batch_block: samples per block of ``residual_batched``. name: the platform's name.
         fast_single_input: whether one input at a time runs through ``traced``.
     """
 
     n: int
     n_c: int
     n_u: int
+    name: str
     input_names: tuple
     input_ranges: torch.Tensor
     marker_names: tuple

@@ -5,19 +5,26 @@ needs to assemble the GVS statics of a robot; it is written as a TOML file or bu
 throughout: metres, pascals, kilograms per cubic metre, newtons, radians. Frames follow the model: every
 rod's local x is its backbone tangent, twists and wrenches are (angular; linear).
 
-A TOML description (the shipped ones are in ``ccrlib/platforms/``, e.g. ``paper_ccr.toml``)::
+A TOML description (the shipped ones are in ``ccrlib/platforms/``, e.g. ``paper_ccr.toml``; the
+README has a complete example) has these entries; this one is valid as printed::
 
-    name = "one_arm"
-    [parameters]                    # optional: named values, used elsewhere as "$name", and
-    length = 0.4                    # the keywords load_platform(..., length=0.3) may override
-    [discretization]                # optional: n_gauss (Gauss points per rod), zanna_order (4 or 2)
+    name = "arm_and_probe"
+    # initial_guess = "arch"        # optional: a named guess (INITIAL_GUESSES); default: continuation
+    markers = ["tip", "probe_end"]  # the stations model.markers(q) returns, in this order
+    [parameters]                    # optional: named values, used elsewhere as "$name", and the
+    length = 0.4                    # keywords load_platform(..., length=0.3) may override
+    [discretization]                # optional: Gauss points per rod, Zanna order (4 or 2)
     n_gauss = 5
+    zanna_order = 4
     [loads]
     gravity = 9.81                  # [m/s^2] along world -z; 0 turns gravity off
     [[inputs]]                      # the model's inputs u, in this order
-    name = "u1"
+    name = "T"
+    unit = "N"                      # N for tendons and forces, N m for moments
+    range = [0.0, 5.0]              # optional: the range the inputs are meant for
+    [[inputs]]
+    name = "fx"
     unit = "N"
-    range = [-5.0, 5.0]             # the range the inputs are meant for (solvers, datasets)
     [[rods]]
     name = "arm"
     length = "$length"
@@ -28,32 +35,45 @@ A TOML description (the shipped ones are in ``ccrlib/platforms/``, e.g. ``paper_
     strains = { bend_y = 1, bend_z = 1 }   # component -> Legendre order (ccrlib.model.bases)
     base = "world"                  # "world", "free" (a free joint: six coordinates) or a station
     base_rotation = [[0, 0, -1], [0, 1, 0], [1, 0, 0]]   # base frame in the world (matrix rows)
-    base_position = [0, 0, 0]
+    base_position = [0, 0, 0]       # (or base_rotation_vector = [rx, ry, rz] [rad])
+    n_gauss = 7                     # optional: this rod's own number of Gauss points
+    [[rods]]
+    name = "probe"                  # carried by the arm's tip: a serial chain
+    length = 0.05
+    diameter = 1.0e-3
+    youngs_modulus = 207e9
+    poisson_ratio = 0.3
+    density = 7800.0
+    strains = { bend_y = 0, bend_z = 0 }
+    base = "tip"                    # base_rotation / base_position: the offset from the station
     [[stations]]                    # named sections: markers, tips, connection ends, load points
     name = "tip"
     rod = "arm"
     X = "$length"                   # arc length from the rod's base [m]
+    [[stations]]
+    name = "probe_end"
+    rod = "probe"
+    X = 0.05
+    rotation_vector = [0, 0, 0]     # optional offset frame: rotation (rows) or rotation_vector,
+    position = [0, 0, 0]            # and position [m], in the section frame
     [[tendons]]
     name = "t1"
-    rod = "arm"
+    rod = "arm"                     # a tendon loads its own rod only (pulled at X0, tied at X1)
     offset = [1.8e-3, 0.0]          # section-frame (y, z) [m]; or radius = .., angle_deg = ..
-    span = [0.0, "$length"]         # optional: where it runs [m]; it ends at the span's end
-    input = "u1"
+    span = [0.0, "$length"]         # optional: where it runs [m], default the whole rod
+    input = "T"
     sign = 1                        # tension max(sign * u, 0): +1 pulls when u > 0, -1 when u < 0
     [[point_loads]]                 # external wrenches at a station, components driven by inputs
-    name = "tip_force"
-    station = "tip"
+    name = "push"
+    station = "probe_end"
     force = ["fx", 0, 0]            # world-frame force [N]: an input name or 0 per component
     moment = [0, 0, 0]              # world-frame moment [N m] about the station
-    [[connections]]                 # rigid joints closing a loop: frame a coincides with frame b
-    name = "C1"
-    a = "arm_tip"
-    b = "object_base"
-    markers = ["tip"]               # the stations model.markers(q) returns, in this order
 
-A station may carry a rigid offset ``rotation`` (3x3 rows) or ``rotation_vector`` (exponential
-coordinates [rad]) and ``position`` [m], in the rod's section frame at X. A rod's base given as a
-station places the rod at that station of an earlier rod (a serial chain).
+``[[connections]]`` (``name``, ``a``, ``b``: two stations) are rigid joints closing a loop: frame a
+coincides with frame b; a rod on a ``"free"`` base must be held by one. ``initial_guess = "arch"``
+would be refused here (it needs the paper's rods); without it, continuation from straight rods.
+Descriptions built in Python (the dataclasses below) are not checked: build them with
+:func:`parse_description` from a dict to have them checked.
 """
 
 from __future__ import annotations
@@ -69,9 +89,11 @@ from .rod import RodSection
 
 __all__ = ["DescriptionError", "RodSpec", "StationSpec", "TendonSpec", "PointLoadSpec", "ConnectionSpec",
            "InputSpec", "PlatformDescription", "parse_description", "read_description", "platform_path",
-           "PLATFORMS"]
+           "PLATFORMS", "INITIAL_GUESSES"]
 
 PLATFORMS = Path(__file__).resolve().parents[1] / "platforms"   # the descriptions ccrlib ships
+# The named initial guesses (implemented in ccrlib.solve.guesses) and the rods and stations each needs.
+INITIAL_GUESSES = {"arch": ("CR1", "CR2", "obj", "CR1_tip")}
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
@@ -175,12 +197,18 @@ class PlatformDescription:
     parameters: tuple = field(default=(), compare=False)   # (name, value) as resolved, for reports
 
     def rod(self, name: str) -> RodSpec:
-        """The rod named ``name``."""
-        return next(r for r in self.rods if r.name == name)
+        """The rod named ``name`` (a KeyError naming the known ones if there is none)."""
+        for r in self.rods:
+            if r.name == name:
+                return r
+        raise KeyError(f"platform {self.name!r} has no rod {name!r}; rods: {[r.name for r in self.rods]}")
 
     def station(self, name: str) -> StationSpec:
-        """The station named ``name``."""
-        return next(s for s in self.stations if s.name == name)
+        """The station named ``name`` (a KeyError naming the known ones if there is none)."""
+        for s in self.stations:
+            if s.name == name:
+                return s
+        raise KeyError(f"platform {self.name!r} has no station {name!r}; stations: {[s.name for s in self.stations]}")
 
     @property
     def input_names(self) -> tuple:
@@ -276,6 +304,9 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
         if all(o is None for o in orders):
             raise DescriptionError(f"{where}: strains has no active component (the rod would be rigid)")
         base = r.text(e.get("base", "world"), f"{where}.base")
+        if base == "free" and any(k in e for k in ("base_rotation", "base_rotation_vector", "base_position")):
+            raise DescriptionError(f"{where}: a free base has no fixed pose (its six coordinates place it); "
+                                   "remove base_rotation / base_position")
         rot, rvec = r.rotation(e.get("base_rotation"), e.get("base_rotation_vector"), f"{where}.base_rotation")
         pos = r.vector(e.get("base_position", [0, 0, 0]), f"{where}.base_position", 3)
         ng = e.get("n_gauss")
@@ -361,8 +392,11 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
                     comps.append(None)
                 else:
                     raise DescriptionError(f"{where}.{key}: each entry is an input name or 0, got {v!r}")
+        if all(c is None for c in comps):
+            raise DescriptionError(f"{where}: no component is driven by an input (all six are 0)")
         point_loads.append(PointLoadSpec(r.text(e.get("name", f"load{i + 1}"), f"{where}.name"), st,
                                          tuple(comps[:3]), tuple(comps[3:])))
+    r.unique([x.name for x in point_loads], "point_loads")
 
     connections = []
     for i, e in enumerate(r.entries(raw, "connections")):
@@ -402,8 +436,21 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
         if rod.section.diameter >= rod.section.length:
             raise DescriptionError(f"rods '{rod.name}': diameter {rod.section.diameter} m is not smaller than its "
                                    f"length {rod.section.length} m (not a slender rod; lengths are in metres)")
+    for rod in rods:
+        if rod.base == "free" and not any(stations[station_names.index(end)].rod == rod.name
+                                          for c in connections for end in (c.a, c.b)):
+            raise DescriptionError(f"rods '{rod.name}': a free base that no connection holds (the rod would "
+                                   "float: its equilibrium is not unique)")
     guess = raw.get("initial_guess")
     guess = None if guess is None else r.text(guess, "initial_guess")
+    if guess is not None and guess not in INITIAL_GUESSES:
+        raise DescriptionError(f"initial_guess = {guess!r} is not a known guess; known: {sorted(INITIAL_GUESSES)} "
+                               "(or leave it out: continuation from straight rods)")
+    if guess is not None:
+        missing = [x for x in INITIAL_GUESSES[guess] if x not in rod_names + station_names]
+        if missing:
+            raise DescriptionError(f"initial_guess = {guess!r} needs the rods and stations {INITIAL_GUESSES[guess]}; "
+                                   f"this description lacks {missing}")
     return PlatformDescription(name, tuple(rods), tuple(stations), tuple(tendons), tuple(connections),
                                tuple(point_loads), tuple(inputs), markers, gravity, n_gauss, zanna, guess,
                                tuple(sorted(params.items())))

@@ -91,7 +91,7 @@ def solve_lm_baseline(model, u, q0=None, tol: float = 1e-12, max_nfev: int = 200
 
     u = model.check_u(u)
     batch = tuple(u.shape[:-1])
-    u = u.reshape(-1, model.n_u)
+    u = u.reshape(math.prod(batch), model.n_u)
     n, N = model.n, len(u)
     if isinstance(max_nfev, bool) or not isinstance(max_nfev, numbers.Integral) or max_nfev < 1:
         raise ValueError(f"max_nfev must be a positive integer (the evaluations per input), got {max_nfev!r}")

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import torch
 
 from .guesses import initial_guess
+from .newton import newton_batched
 
 __all__ = ["EquilibriumSolution", "solve_equilibrium", "newton_batched", "kkt_jacobian", "reference_equilibrium",
            "ReferenceEquilibrium", "jacobian_model", "check_subset"]
@@ -38,54 +39,6 @@ class EquilibriumSolution:
     e_norm: torch.Tensor
     iterations: torch.Tensor
     u: torch.Tensor | None = None
-
-
-def newton_batched(fun, x0: torch.Tensor, tol: float = 1e-12, max_iter: int = 50,
-                   max_backtracks: int = 30):
-    """Damped Newton with backtracking on ||F||, batched over the samples of x0 (B, N).
-
-    ``fun(x, idx)`` evaluates the residuals (len(idx), N) of the samples ``idx`` at ``x`` (len(idx), N);
-    samples are independent. The Jacobian is computed by reverse-mode autograd with batched
-    cotangents. A sample stops when ||F|| <= tol or when no step along the Newton direction reduces
-    ||F||. Returns x (B, N), ||F(x)|| (B,), iterations (B,).
-    """
-    x = x0.clone()
-    B, N = x.shape
-    every = torch.arange(B)
-    iters = torch.zeros(B, dtype=torch.long)
-    stalled = torch.zeros(B, dtype=torch.bool)
-    with torch.no_grad():
-        norm = torch.linalg.vector_norm(fun(x, every), dim=-1)
-    for _ in range(max_iter):
-        active = (norm > tol) & ~stalled
-        if not active.any():
-            break
-        idx = active.nonzero()[:, 0]
-        xa = x[idx].detach().requires_grad_(True)
-        with torch.enable_grad():
-            F = fun(xa, idx)
-            eye = torch.eye(N, dtype=_F64)[:, None, :].expand(N, len(idx), N)
-            (J,) = torch.autograd.grad(F, xa, eye, is_grads_batched=True)
-        J, F = J.permute(1, 0, 2), F.detach()
-        dx = torch.nan_to_num(-(torch.linalg.pinv(J) @ F[..., None])[..., 0])
-        alpha = torch.ones(len(idx), dtype=_F64)
-        done = torch.zeros(len(idx), dtype=torch.bool)
-        x0a, na = x[idx], norm[idx]
-        new_x, new_n = x0a.clone(), na.clone()
-        with torch.no_grad():
-            for _ in range(max_backtracks):
-                trial = x0a + alpha[:, None] * dx
-                nt = torch.linalg.vector_norm(fun(trial, idx), dim=-1)
-                ok = (~done) & torch.isfinite(nt) & (nt < (1 - 1e-4 * alpha) * na)
-                new_x[ok], new_n[ok] = trial[ok], nt[ok]
-                done |= ok
-                if done.all():
-                    break
-                alpha = torch.where(done, alpha, 0.5 * alpha)
-        x[idx], norm[idx] = new_x, new_n
-        iters[idx] += done.long()
-        stalled[idx[~done]] = True
-    return x, norm, iters
 
 
 def kkt_jacobian(model, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor, chunk: int = 512) -> torch.Tensor:
@@ -131,10 +84,12 @@ def reference_equilibrium(model) -> ReferenceEquilibrium:
     """The model's unloaded equilibrium (from its initial guess, :func:`ccrlib.solve.guesses.initial_guess`),
     its exact KKT Jacobian and, where it applies, the Jacobian table of :func:`jacobian_model`; cached
     per description."""
-    key = model.description
+    key = (type(model), model.description)
     if key not in _REFERENCES:
         u0 = torch.zeros(1, model.n_u, dtype=_F64).clamp(model.input_ranges[:, 0], model.input_ranges[:, 1])
-        q, lam, _, _ = _newton_exact(model, initial_guess(model)[None], None, u0, 1e-13, 50)
+        q_start = initial_guess(model)[None]
+        _check_constraint_rank(model, q_start)
+        q, lam, _, _ = _newton_exact(model, q_start, None, u0, 1e-13, 50)
         E = model.residual_batched(q, u0)
         if not bool((E.abs().max() < 1e-9)):
             raise RuntimeError(f"the unloaded equilibrium of {model.name!r} did not converge from its initial guess "
@@ -142,9 +97,31 @@ def reference_equilibrium(model) -> ReferenceEquilibrium:
         J = kkt_jacobian(model, q, lam, u0)[0]
         ref = ReferenceEquilibrium(torch.cat([q[0], lam[0]]), u0[0], J, torch.linalg.lu_factor(J))
         if _table_applies(model):
-            ref.table = _jacobian_table(model, ref)
+            try:
+                ref.table = _jacobian_table(model, ref)
+            except RuntimeError as exc:
+                # Solves still work without it (the reference Jacobian for every input), more slowly.
+                warnings.warn(f"{model.name!r}: no Jacobian table ({exc}); the solver uses the reference "
+                              "Jacobian for every input", RuntimeWarning, stacklevel=2)
         _REFERENCES[key] = ref
     return _REFERENCES[key]
+
+
+def _check_constraint_rank(model, q: torch.Tensor) -> None:
+    """The connections must be independent at the start: a connection whose six equations add no
+    rank to the constraint Jacobian makes the reactions non-unique and the KKT system singular."""
+    if not model.n_c:
+        return
+    with torch.no_grad():
+        A = model.state(q).A[0]
+    rank, names = 0, [c.name for c in model.description.connections]
+    for i, name in enumerate(names):
+        r = int(torch.linalg.matrix_rank(A[:6 * (i + 1)]))
+        if r < 6 * (i + 1) and r - rank < 6:
+            raise ValueError(f"platform {model.name!r}: connection {name!r} is redundant or degenerate at the "
+                             f"initial guess (its six equations add {r - rank} to the rank of the constraint "
+                             "Jacobian); the reaction wrenches would not be unique")
+        rank = r
 
 
 def _table_applies(model) -> bool:
@@ -434,7 +411,7 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         q0 = model.check_q(q0, "q0")
         _check_start(q0, batch, "q0")
     nu = model.n_u
-    u_flat = u.reshape(-1, nu)
+    u_flat = u.reshape(math.prod(batch), nu)
     B = len(u_flat)
     if B == 0:                      # an empty batch: empty results of the shapes of a non-empty one
         return EquilibriumSolution(u.new_empty((*batch, n)), u.new_empty((*batch, nc)),
@@ -454,7 +431,7 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
         if q0.u is None:
             x = x_from.clone()
         else:
-            u_from = q0.u.expand(*batch, nu).reshape(-1, nu)
+            u_from = q0.u.expand(*batch, nu).reshape(len(u_flat), nu)
             mid = _jacobian_lu(model, 0.5 * (u_flat + u_from))
             x = _predict(model, ref, x_from, u_from, u_flat, mid)
     else:

@@ -12,6 +12,7 @@ import math
 import torch
 
 from ..model.lie import inv_se3, log_se3
+from .newton import newton_batched
 
 __all__ = ["arch_guess", "closure_continuation", "initial_guess", "GUESSES"]
 
@@ -74,40 +75,49 @@ def _free_joint_start(model) -> torch.Tensor:
             other = next(s for rod, s in ends.items() if rod != name)
             if d.rod(d.station(other).rod).base == "free":
                 continue
-            g_other = model.frame(q, other)                            # world pose of the other end
-            q_pose = model.slices[f"{name}.pose"]
-            g_own_rel = model.frame(q.clone().index_fill_(0, torch.arange(q_pose.start, q_pose.stop), 0.0),
-                                    ends[name])                         # own end, base at the origin
-            # At straight rods the free base is at exp(0) = I, so frame() is relative to the base.
-            q[q_pose] = log_se3(g_other @ inv_se3(g_own_rel))
+            # The free base is still at exp(0) = I, so the own end's frame is relative to the base.
+            g_other, g_own_rel = model.frame(q, other), model.frame(q, ends[name])
+            q[model.slices[f"{name}.pose"]] = log_se3(g_other @ inv_se3(g_own_rel))
             break
     return q
 
 
-def closure_continuation(model, steps: int = 8, tol: float = 1e-12, max_iter: int = 50) -> torch.Tensor:
-    """A closed configuration near the unloaded equilibrium, for any description. Returns q (n,).
+def closure_continuation(model, steps: int = 8, tol: float = 1e-12, max_iter: int = 50,
+                         min_step: float = 1 / 256) -> torch.Tensor:
+    """A closed configuration at the unloaded equilibrium, for any description. Returns q (n,).
 
     From straight rods (free joints placed by :func:`_free_joint_start`), the closure error e_0 is
-    removed in ``steps`` equal stages: at stage s the KKT system at zero input (gravity on) is
-    solved with the closure target ``(1 - s / steps) e_0`` by damped Newton, from the previous
-    stage's solution. An open chain (no connection) needs one stage.
-    """
-    from .equilibrium import newton_batched
+    removed in stages: at stage s the KKT system at the reference input (zero, clipped into the
+    input ranges; gravity on) is solved with the closure target ``(1 - s) e_0`` by damped Newton,
+    from the previous stage's solution; s advances by ``1 / steps``, halved (down to ``min_step``)
+    whenever a stage does not converge. An open chain (no connection) needs one stage.
 
+    A closed chain can have several equilibria; this one is the one continuation from straight rods
+    reaches, not always the intended one (for the paper's platform it is a contorted shape, not the
+    arch): a description names its own guess with ``initial_guess`` where that matters.
+    """
     n, nc = model.n, model.n_c
     q = _free_joint_start(model)
     u = torch.zeros(1, model.n_u, dtype=_F64).clamp(model.input_ranges[:, 0], model.input_ranges[:, 1])
     with torch.no_grad():
         e0 = model.closure_error(q)
     x = torch.cat([q, torch.zeros(nc, dtype=_F64)])[None]
-    stages = steps if nc else 1
-    for k in range(1, stages + 1):
-        target = torch.cat([torch.zeros(n, dtype=_F64), (1 - k / stages) * e0])
+    s, h = 0.0, (1.0 / steps if nc else 1.0)
+    while s < 1.0:
+        s_next = min(1.0, s + h)
+        target = torch.cat([torch.zeros(n, dtype=_F64), (1 - s_next) * e0])
 
         def fun(xx, idx, target=target):
             return model.kkt_block(xx[:, :n], xx[:, n:], u[idx]) - target
 
-        x, norm, _ = newton_batched(fun, x, tol, max_iter)
+        x_new, norm, _ = newton_batched(fun, x, tol, max_iter)
+        if float(norm[0]) <= 10 * tol:
+            x, s = x_new, s_next
+        elif h / 2 >= min_step:
+            h /= 2
+        else:
+            raise RuntimeError(f"closure continuation of {model.name!r} stalled at stage {s:.4f} "
+                               f"(||F|| = {float(norm[0]):.3g}); name an initial_guess in the description")
     return x[0, :n]
 
 

@@ -206,7 +206,7 @@ def test_stack_validation():
         RodStack([arm(), arm()], [bending_basis(ARM_L, 1)], [quadrature_grid(5)])
 
 
-def test_arm_stiffness_matches_gvs_notes():
+def test_arm_stiffness_matches_the_closed_form():
     """K = (EI / L) diag(1, 1/3, 1, 1/3) = diag(0.266668, 0.088889, 0.266668, 0.088889): EI / L times
     the mean of P_j(2 X / L - 1)^2 over the arm (1 and 1/3), values by hand."""
     K = stack(bending_basis(ARM_L, 1)).stiffness()[0].numpy()

@@ -74,7 +74,7 @@ def test_dimensions_and_slices(model):
     assert m.n == 9 + 9 + 6 + 6           # 3 components x 3 orders per arm, 3 x 2 for the object
 
 
-def test_default_parameters_are_platform_md(model):
+def test_default_parameters_are_the_papers(model):
     """The defaults: the paper's numbers (Sec. V-A) and discretization (Sec. IV-A), and this study's
     choices where the paper gives none (marker stations; N = 5 and Zanna-4, SoRoSim's defaults)."""
     p = model.params
@@ -290,7 +290,7 @@ def test_tendon_lengths_on_arcs(model):
     torch.testing.assert_close(l, t64([ARM_L * (1 - R_T * k), ARM_L, ARM_L * (1 + R_T * k), ARM_L]), rtol=0, atol=1e-15)
 
 
-def test_default_actuation_matrix_is_gvs_notes(model):
+def test_default_actuation_matrix_is_sorosims_cable_formula(model):
     """SoRoSim's cable formula (Legendre, 1/L scaling; P1 columns 0): r_t on CR1 kz0 for u1, -r_t on CR1 ky0 for u2,
     r_t on CR2 kz0 for u3, -r_t on CR2 ky0 for u4; nothing else; the same for either sign of u."""
     ref = torch.zeros(16, 4, dtype=F64)

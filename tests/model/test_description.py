@@ -327,3 +327,105 @@ def test_the_readme_example_description_loads_and_solves(tmp_path):
     finally:
         os.chdir(cwd)
     assert namespace["sol"].converged.all()
+
+
+# -- the generic starting strategy -----------------------------------------------------------------
+def test_a_closed_chain_without_a_named_guess_reaches_an_equilibrium():
+    """The paper's platform with its arch guess removed: the solver closes the loops by continuation
+    from straight rods (the free joint placed on CR1's tip) and reaches a closed equilibrium, E = 0;
+    the closed chain has several, and this one is not the arch (hence the description's guess)."""
+    import dataclasses
+
+    from ccrlib.solve.equilibrium import reference_equilibrium
+
+    paper = make_platform()
+    generic = ChainModel(dataclasses.replace(paper.description, initial_guess=None, name="paper_without_arch"))
+    ref_g = reference_equilibrium(generic)
+    E = generic.residual(ref_g.x[:16], torch.zeros(4, dtype=F64))
+    assert float(E.abs().max()) < 1e-9
+    assert float((ref_g.x[:16] - reference_equilibrium(paper).x[:16]).abs().max()) > 0.1   # another shape
+
+
+def test_the_named_guesses_are_the_solvers():
+    from ccrlib.model.description import INITIAL_GUESSES
+    from ccrlib.solve.guesses import GUESSES
+
+    assert set(INITIAL_GUESSES) == set(GUESSES)
+
+
+def test_the_module_docstring_example_is_valid():
+    """ccrlib/model/description.py's docstring shows every entry in a description that loads and solves."""
+    import textwrap
+
+    from ccrlib.model import description
+
+    doc = description.__doc__
+    raw = tomllib.loads(textwrap.dedent(doc[doc.index("::") + 3:doc.index("``[[connections]]``")]))
+    model = ChainModel(parse_description(raw))
+    assert (model.n, model.n_c, model.n_u) == (6, 0, 2)
+    assert bool(solve_equilibrium(model, torch.tensor([2.0, 0.01], dtype=F64)).converged)
+
+
+def test_a_rod_on_a_station_with_an_offset_starts_at_the_offset_frame():
+    """The station's own offset frame, then the rod's base offset: the carried rod starts at the
+    station's frame (``frame(q, station)``) whatever q is."""
+    raw = two_segments()
+    raw["stations"][0]["rotation_vector"] = [0.0, 0.0, 0.7]
+    raw["stations"][0]["position"] = [0.0, 0.01, 0.0]
+    model = ChainModel(parse_description(raw))
+    q = 0.3 * torch.randn(model.n, generator=torch.Generator().manual_seed(8), dtype=F64)
+    base = model.state(q, jacobian=False).bases[1]
+    torch.testing.assert_close(base, model.frame(q, "s1_tip"), rtol=0, atol=path_tol(1.0))
+    eps = 1e-6
+    cols = []
+    for j in range(model.n):
+        d = torch.zeros(model.n, dtype=F64)
+        d[j] = eps
+        cols.append(lie.log_se3(lie.inv_se3(model.frame(q - d, "tip")) @ model.frame(q + d, "tip")) / (2 * eps))
+    torch.testing.assert_close(model.station_jacobian(q, "tip"), torch.stack(cols, -1), rtol=0, atol=1e-8)
+
+
+def test_a_model_without_inputs_solves():
+    raw = two_segments(density=100.0, gravity=9.81)
+    raw["inputs"], raw["point_loads"] = [], []
+    model = ChainModel(parse_description(raw))
+    sol = solve_equilibrium(model, torch.zeros(3, 0, dtype=F64))
+    assert sol.q.shape == (3, model.n) and bool(sol.converged.all())
+
+
+def test_more_refusals():
+    raw = one_arm()
+    raw["rods"][0]["base"] = "free"
+    raw["rods"][0]["base_position"] = [0, 0, 1]
+    with pytest.raises(DescriptionError, match="rods 'arm': a free base has no fixed pose"):
+        parse_description(raw)
+    raw["rods"][0].pop("base_position")
+    with pytest.raises(DescriptionError, match="rods 'arm': a free base that no connection holds"):
+        parse_description(raw)
+    raw = one_arm()
+    raw["point_loads"].append(dict(raw["point_loads"][0]))
+    with pytest.raises(DescriptionError, match="point_loads: the name 'tip_load' is used twice"):
+        parse_description(raw)
+    raw = one_arm()
+    raw["point_loads"][0]["force"], raw["point_loads"][0]["moment"] = [0, 0, 0], [0, 0, 0]
+    raw["inputs"] = raw["inputs"][:1]
+    with pytest.raises(DescriptionError, match="point_loads 'tip_load': no component is driven"):
+        parse_description(raw)
+    with pytest.raises(DescriptionError, match="initial_guess = 'bridge' is not a known guess"):
+        parse_description({**one_arm(), "initial_guess": "bridge"})
+    with pytest.raises(DescriptionError, match=r"initial_guess = 'arch' needs .* lacks \['CR1', 'CR2', 'obj', 'CR1_tip'\]"):
+        parse_description({**one_arm(), "initial_guess": "arch"})
+    with pytest.raises(KeyError, match="no station 'nose'"):
+        parse_description(one_arm()).station("nose")
+
+
+def test_a_degenerate_connection_is_named():
+    """Two clamped rods joined at their clamped bases: the connection's equations are identically
+    satisfied (no rank), so the reactions are not unique; the solver says which connection."""
+    raw = one_arm()
+    raw["rods"].append({**raw["rods"][0], "name": "arm2", "base_position": [0.0, 0.0, 0.0]})
+    raw["stations"] += [{"name": "a0", "rod": "arm", "X": 0.0}, {"name": "b0", "rod": "arm2", "X": 0.0}]
+    raw["connections"] = [{"name": "glued_bases", "a": "a0", "b": "b0"}]
+    model = ChainModel(parse_description(raw))
+    with pytest.raises(ValueError, match="connection 'glued_bases' is redundant or degenerate"):
+        solve_equilibrium(model, torch.zeros(3, dtype=F64))
