@@ -413,7 +413,8 @@ def test_more_refusals():
         parse_description(raw)
     with pytest.raises(DescriptionError, match="initial_guess = 'bridge' is not a known guess"):
         parse_description({**one_arm(), "initial_guess": "bridge"})
-    with pytest.raises(DescriptionError, match=r"initial_guess = 'arch' needs .* lacks \['CR1', 'CR2', 'obj', 'CR1_tip'\]"):
+    lacks = r"initial_guess = 'arch' needs .* lacks \['CR1', 'CR2', 'obj', 'CR1_tip'\]"
+    with pytest.raises(DescriptionError, match=lacks):
         parse_description({**one_arm(), "initial_guess": "arch"})
     with pytest.raises(KeyError, match="no station 'nose'"):
         parse_description(one_arm()).station("nose")
