@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import warnings
+import weakref
 from dataclasses import dataclass
 
 import torch
@@ -77,13 +78,18 @@ class ReferenceEquilibrium:
 
 
 TABLE_MAX_INPUTS = 5         # 3^5 = 243 table nodes at most
-_REFERENCES: dict = {}
+_REFERENCES: dict = {}       # (model type, description) -> ReferenceEquilibrium
+# The same, by model object: hashing a description costs about 10 us, and a solve asks several times.
+_BY_MODEL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def reference_equilibrium(model) -> ReferenceEquilibrium:
     """The model's unloaded equilibrium (from its initial guess, :func:`ccrlib.solve.guesses.initial_guess`),
     its exact KKT Jacobian and, where it applies, the Jacobian table of :func:`jacobian_model`; cached
     per description."""
+    ref = _BY_MODEL.get(model)
+    if ref is not None:
+        return ref
     key = (type(model), model.description)
     if key not in _REFERENCES:
         u0 = torch.zeros(1, model.n_u, dtype=_F64).clamp(model.input_ranges[:, 0], model.input_ranges[:, 1])
@@ -104,6 +110,7 @@ def reference_equilibrium(model) -> ReferenceEquilibrium:
                 warnings.warn(f"{model.name!r}: no Jacobian table ({exc}); the solver uses the reference "
                               "Jacobian for every input", RuntimeWarning, stacklevel=2)
         _REFERENCES[key] = ref
+    _BY_MODEL[model] = _REFERENCES[key]
     return _REFERENCES[key]
 
 
