@@ -21,6 +21,7 @@ F64 = torch.float64
 
 # The platform's numbers, typed in from the paper (Sec. V-A) and the platform's description (not read from
 # ccrlib's defaults).
+SMALL_LEVELS = (-5.0, 0.0, 5.0)  # a 27-input experimental grid keeps the tests of ccrlib.data fast
 ARM_L = 0.400
 ARM_D = 1.8e-3
 ARM_E = 207e9

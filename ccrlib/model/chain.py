@@ -123,6 +123,7 @@ class ChainModel:
         self.stack = RodStack(sections, bases, grids, d.zanna_order)
         self.bases_of_rods = dict(zip(self.rod_names, bases))
         self.tips = tuple(self.stack.tip(r) for r in range(R))
+        self._ends = {name: self._end(name) for name in self.station_names}   # (rod, station, offset)
 
         # Coordinates: strains rod by rod, then six per free joint.
         self.slices, start = {}, 0
@@ -163,15 +164,15 @@ class ChainModel:
             else:
                 # Carried by a station: the station's own offset frame, then the rod's base offset.
                 self._base_kind.append("station")
-                r_p, s_p, off_p = self._end(rod.base)
+                r_p, s_p, off_p = self._ends[rod.base]
                 self._base_parent.append((r_p, s_p))
                 pose = pose if off_p is None else off_p @ pose
             self._base_pose.append(pose)
         self._fixed_bases = {r: self._base_pose[r] for r in range(R) if self._base_kind[r] == "world"}
 
         # Connections: the two ends' (rod, station, offset) each.
-        self._ends_a = [self._end(c.a) for c in d.connections]
-        self._ends_b = [self._end(c.b) for c in d.connections]
+        self._ends_a = [self._ends[c.a] for c in d.connections]
+        self._ends_b = [self._ends[c.b] for c in d.connections]
 
         self.gravity_vector = torch.tensor([0.0, 0.0, -d.gravity], dtype=_F64)
         self.K = self._scatter.T @ torch.block_diag(*self.stack.stiffness()) @ self._scatter
@@ -194,7 +195,7 @@ class ChainModel:
         self._loads = []
         for p in d.point_loads:
             comps = [(k, self.input_names.index(c)) for k, c in enumerate(p.moment + p.force) if c is not None]
-            self._loads.append((self._end(p.station), comps))
+            self._loads.append((self._ends[p.station], comps))
 
         # With bending-only bases (no torsion, extension or shear) on every rod that carries a tendon,
         # the tendon tangent in the section frame is exactly the backbone tangent, so the tendon
@@ -206,7 +207,7 @@ class ChainModel:
                                                           for o in tendon_bases)
         self._tendon_forces0 = self._tendon_forces(torch.zeros(self.n, dtype=_F64))
         self._marker_ends = [self.station_index(s) for s in self.marker_names]
-        self._marker_offsets = [self._end(s)[2] for s in self.marker_names]
+        self._marker_offsets = [self._ends[s][2] for s in self.marker_names]
         self.fast_single_input = True      # traced single-input path of residual() and the solvers
         self._traces: dict = {}
 
@@ -222,41 +223,43 @@ class ChainModel:
         r = self.rod_names.index(s.rod)
         return r, self.stack.station(r, s.X / self.description.rods[r].section.length)
 
+    def _named_end(self, name: str):
+        """The cached (rod, station, offset pose or None) of a named station; a KeyError naming the known ones."""
+        if name not in self._ends:
+            raise KeyError(f"no station {name!r}; stations: {list(self.station_names)}")
+        return self._ends[name]
+
     def _end(self, name: str):
-        """(rod, station, offset pose or None) of a named station."""
+        """(rod, station, offset pose or None) of a named station, built from the description."""
         s = self.description.station(name)
         r, i = self.station_index(name)
         off = _pose(s.rotation, s.position, s.rotation_vector)
         return r, i, None if _is_identity(off) else off
 
     # -- input checks ---------------------------------------------------------------------------
-    def check_q(self, q, name: str = "q") -> torch.Tensor:
-        """Q as a float64 tensor (..., n); a ValueError naming ``name`` for a wrong shape, NaN or inf."""
-        q = torch.as_tensor(q, dtype=_F64)
-        if q.ndim == 0 or q.shape[-1] != self.n:
-            raise ValueError(f"{name} must have shape (..., {self.n}), got {tuple(q.shape)}")
-        if not torch.isfinite(q).all():
+    @staticmethod
+    def _checked(x, size: int, name: str, what: str = "") -> torch.Tensor:
+        """The array x as a float64 tensor (..., size); a ValueError naming ``name`` for a wrong shape, NaN or inf."""
+        x = torch.as_tensor(x, dtype=_F64)
+        if x.ndim == 0 or x.shape[-1] != size:
+            raise ValueError(f"{name} must have shape (..., {size}){what}, got {tuple(x.shape)}")
+        if not torch.isfinite(x).all():
             raise ValueError(f"{name} contains NaN or infinite values")
-        return q
+        return x
+
+    def check_q(self, q, name: str = "q") -> torch.Tensor:
+        """The coordinates q as a float64 tensor (..., n); a ValueError naming ``name`` for a wrong
+        shape, NaN or inf."""
+        return self._checked(q, self.n, name)
 
     def check_u(self, u, name: str = "u") -> torch.Tensor:
-        """U as a float64 tensor (..., n_u) [inputs' units]; a ValueError for a wrong shape, NaN or inf."""
-        u = torch.as_tensor(u, dtype=_F64)
-        if u.ndim == 0 or u.shape[-1] != self.n_u:
-            raise ValueError(f"{name} must have shape (..., {self.n_u}) (inputs {list(self.input_names)}), "
-                             f"got {tuple(u.shape)}")
-        if not torch.isfinite(u).all():
-            raise ValueError(f"{name} contains NaN or infinite values")
-        return u
+        """The inputs u as a float64 tensor (..., n_u) [inputs' units]; a ValueError for a wrong shape,
+        NaN or inf."""
+        return self._checked(u, self.n_u, name, f" (inputs {list(self.input_names)})")
 
     def check_lam(self, lam, name: str = "lam") -> torch.Tensor:
-        """Lambda as a float64 tensor (..., n_c); a ValueError for a wrong shape, NaN or inf."""
-        lam = torch.as_tensor(lam, dtype=_F64)
-        if lam.ndim == 0 or lam.shape[-1] != self.n_c:
-            raise ValueError(f"{name} must have shape (..., {self.n_c}), got {tuple(lam.shape)}")
-        if not torch.isfinite(lam).all():
-            raise ValueError(f"{name} contains NaN or infinite values")
-        return lam
+        """The reactions lambda as a float64 tensor (..., n_c); a ValueError for a wrong shape, NaN or inf."""
+        return self._checked(lam, self.n_c, name)
 
     @staticmethod
     def batch_shape(**xs: torch.Tensor) -> tuple:
@@ -387,7 +390,7 @@ class ChainModel:
     def station_jacobian(self, q, name: str) -> torch.Tensor:
         """Body Jacobian (..., 6, n) of a named station's frame (its offset included) w.r.t. q."""
         st = self.state(q)
-        return self._end_jacobian(st.g_rel, st.Y, st.base_jacobians, self._end(name))
+        return self._end_jacobian(st.g_rel, st.Y, st.base_jacobians, self._named_end(name))
 
     def poses(self, q) -> torch.Tensor:
         """World poses of every station of every rod. (..., n) -> (..., R, S, 4, 4)."""
@@ -396,7 +399,7 @@ class ChainModel:
     def frame(self, q, name: str) -> torch.Tensor:
         """World pose of a named station's frame (its offset included). (..., n) -> (..., 4, 4)."""
         st = self.state(q, jacobian=False)
-        return self._end_pose(st.bases, st.g_rel, self._end(name))
+        return self._end_pose(st.bases, st.g_rel, self._named_end(name))
 
     def markers(self, q) -> torch.Tensor:
         """World positions [m] of the description's marker stations, in its order (``marker_names``).
@@ -418,7 +421,7 @@ class ChainModel:
             idx_s = torch.tensor([s for _, s in self._marker_ends])
             base = torch.stack([self._fixed_bases[r] for r in rods])
             return (base @ st.g_rel[..., idx_r, idx_s, :, :])[..., :3, 3]
-        return torch.stack([self._end_pose(st.bases, st.g_rel, self._end(s))[..., :3, 3]
+        return torch.stack([self._end_pose(st.bases, st.g_rel, self._ends[s])[..., :3, 3]
                             for s in self.marker_names], dim=-2)
 
     def closure_error(self, q) -> torch.Tensor:
@@ -467,9 +470,7 @@ class ChainModel:
         T = len(self.tendon_names)
         if q.numel() == 0:
             return q.new_empty((*q.shape[:-1], T)), q.new_empty((*q.shape[:-1], T, self.n))
-        lengths, b = self.stack.tendon_geometry_of(self.local_coordinates(q), self._tendon_rod,
-                                                   self._tendon_offsets, self._tendon_weights)
-        return lengths, torch.einsum("...tm,tmn->...tn", b, self.selection[self._tendon_rod])
+        return self._tendon_geometry(q)
 
     def tendon_lengths(self, q) -> torch.Tensor:
         """Lengths of the tendons along their routing [m]. (..., n) -> (..., T)."""
@@ -511,11 +512,15 @@ class ChainModel:
         # With constant tendon forces the result does not depend on q; it still has q's batch shape.
         return tau if tau.shape[:-1] == batch else tau.expand(*batch, self.n).clone()
 
+    def _tendon_geometry(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lengths (..., T) and generalised forces per unit tension (..., T, n) of the tendons."""
+        lengths, b = self.stack.tendon_geometry_of(self.local_coordinates(q), self._tendon_rod,
+                                                   self._tendon_offsets, self._tendon_weights)
+        return lengths, torch.einsum("...tm,tmn->...tn", b, self.selection[self._tendon_rod])
+
     def _tendon_forces(self, q: torch.Tensor) -> torch.Tensor:
         """Generalised forces per unit tension of the tendons, (..., T, n)."""
-        _, b = self.stack.tendon_geometry_of(self.local_coordinates(q), self._tendon_rod, self._tendon_offsets,
-                                             self._tendon_weights)
-        return torch.einsum("...tm,tmn->...tn", b, self.selection[self._tendon_rod])
+        return self._tendon_geometry(q)[1]
 
     def _wrench_map(self, st: ChainState, end) -> torch.Tensor:
         """(..., n, 6): J^T of a station's body Jacobian times the map of a world wrench (moment about

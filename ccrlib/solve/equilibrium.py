@@ -135,10 +135,15 @@ def _table_applies(model) -> bool:
     return 1 <= model.n_u <= TABLE_MAX_INPUTS and bool(torch.isfinite(model.input_ranges).all())
 
 
+def _input_box(model) -> tuple[torch.Tensor, torch.Tensor]:
+    """Centre and half-width (n_u,) of the model's input ranges."""
+    lo, hi = model.input_ranges[:, 0], model.input_ranges[:, 1]
+    return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+
 def _table_nodes(model) -> torch.Tensor:
     """The 3^n_u inputs {lo, mid, hi}^n_u of the Jacobian table, (3^n_u, n_u), last input fastest."""
-    lo, hi = model.input_ranges[:, 0], model.input_ranges[:, 1]
-    c, a = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    c, a = _input_box(model)
     levels = [torch.stack([c[k] - a[k], c[k], c[k] + a[k]]) for k in range(model.n_u)]
     return torch.cartesian_prod(*levels).reshape(-1, model.n_u)
 
@@ -193,9 +198,8 @@ def jacobian_model(model, u: torch.Tensor) -> torch.Tensor | None:
     ref = reference_equilibrium(model)
     if ref.table is None:
         return None
-    lo, hi = model.input_ranges[:, 0], model.input_ranges[:, 1]
-    c, a = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    t = (torch.minimum(torch.maximum(u, lo), hi) - c) / a
+    c, a = _input_box(model)
+    t = (torch.minimum(torch.maximum(u, model.input_ranges[:, 0]), model.input_ranges[:, 1]) - c) / a
     w = torch.stack([torch.relu(-t), 1 - t.abs(), torch.relu(t)], dim=-1)         # (B, n_u, 3) hat weights
     W = w[:, 0, :]
     for k in range(1, model.n_u):

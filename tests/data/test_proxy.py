@@ -9,26 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ccrlib import make_platform, solve_equilibrium
 from ccrlib.data import proxy, recording
 from ccrlib.data.proxy import HardwareProxy, record_proxy
-from ccrlib.data.recording import experimental_inputs, load_recording, pair_displacements
-from helpers import ARM_L, path_tol
+from ccrlib.data.recording import load_recording, pair_displacements
+from helpers import ARM_L, SMALL_LEVELS, path_tol
 
-LEVELS = (-5.0, 0.0, 5.0)                       # a 27-input experimental grid keeps these tests fast
-
-
-@pytest.fixture(scope="module")
-def nominal():
-    return make_platform()
-
-
-@pytest.fixture(scope="module")
-def solved(nominal):
-    grid = experimental_inputs(LEVELS)
-    sol = solve_equilibrium(nominal, grid, warn=False)
-    assert bool(sol.converged.all())
-    return grid, sol
+LEVELS = SMALL_LEVELS
 
 
 # -- the hardware proxy --------------------------------------------------------------------------

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-from ccrlib import make_platform, solve_equilibrium
 from ccrlib.data.recording import (
     PAPER_SPLIT,
     RECORDING_COLUMNS,
@@ -21,21 +20,9 @@ from ccrlib.data.recording import (
     split_sizes,
     write_recording,
 )
+from helpers import SMALL_LEVELS
 
-LEVELS = (-5.0, 0.0, 5.0)                       # a 27-input experimental grid keeps these tests fast
-
-
-@pytest.fixture(scope="module")
-def nominal():
-    return make_platform()
-
-
-@pytest.fixture(scope="module")
-def solved(nominal):
-    grid = experimental_inputs(LEVELS)
-    sol = solve_equilibrium(nominal, grid, warn=False)
-    assert bool(sol.converged.all())
-    return grid, sol
+LEVELS = SMALL_LEVELS
 
 
 # -- pair displacements ------------------------------------------------------------------------

@@ -56,6 +56,17 @@ def one_arm(**changes) -> dict:
     return raw
 
 
+def frame_jacobian_fd(model, q: torch.Tensor, name: str, eps: float = 1e-6) -> torch.Tensor:
+    """Body Jacobian (6, n) of a named frame by central differences:
+    vee(log(g(q - eps e_j)^-1 g(q + eps e_j))) / (2 eps) per column."""
+    cols = []
+    for j in range(model.n):
+        d = torch.zeros(model.n, dtype=F64)
+        d[j] = eps
+        cols.append(lie.log_se3(lie.inv_se3(model.frame(q - d, name)) @ model.frame(q + d, name)) / (2 * eps))
+    return torch.stack(cols, -1)
+
+
 @pytest.fixture(scope="module")
 def arm():
     return ChainModel(parse_description(one_arm()))
@@ -155,13 +166,8 @@ def test_point_wrench_generalised_force_is_J_transpose_w(arm):
 
 def test_station_jacobian_against_finite_differences(arm):
     q = torch.tensor([0.3, -0.2, 0.1, 0.4, -0.1, 0.2], dtype=F64)
-    eps = 1e-6
-    cols = []
-    for j in range(arm.n):
-        d = torch.zeros(arm.n, dtype=F64)
-        d[j] = eps
-        cols.append(lie.log_se3(lie.inv_se3(arm.frame(q - d, "mid")) @ arm.frame(q + d, "mid")) / (2 * eps))
-    torch.testing.assert_close(arm.station_jacobian(q, "mid"), torch.stack(cols, -1), rtol=0, atol=1e-8)
+    torch.testing.assert_close(arm.station_jacobian(q, "mid"), frame_jacobian_fd(arm, q, "mid"),
+                               rtol=0, atol=1e-8)
 
 
 # -- a rod carried by another rod's station ------------------------------------------------------
@@ -203,13 +209,8 @@ def test_serial_segments_under_their_weight_are_one_cantilever():
 def test_serial_station_jacobian_against_finite_differences():
     model = ChainModel(parse_description(two_segments()))
     q = 0.3 * torch.randn(model.n, generator=torch.Generator().manual_seed(5), dtype=F64)
-    eps = 1e-6
-    cols = []
-    for j in range(model.n):
-        d = torch.zeros(model.n, dtype=F64)
-        d[j] = eps
-        cols.append(lie.log_se3(lie.inv_se3(model.frame(q - d, "tip")) @ model.frame(q + d, "tip")) / (2 * eps))
-    torch.testing.assert_close(model.station_jacobian(q, "tip"), torch.stack(cols, -1), rtol=0, atol=1e-8)
+    torch.testing.assert_close(model.station_jacobian(q, "tip"), frame_jacobian_fd(model, q, "tip"),
+                               rtol=0, atol=1e-8)
 
 
 def test_tendon_ending_inside_a_rod_bends_only_its_span():
@@ -376,13 +377,8 @@ def test_a_rod_on_a_station_with_an_offset_starts_at_the_offset_frame():
     q = 0.3 * torch.randn(model.n, generator=torch.Generator().manual_seed(8), dtype=F64)
     base = model.state(q, jacobian=False).bases[1]
     torch.testing.assert_close(base, model.frame(q, "s1_tip"), rtol=0, atol=path_tol(1.0))
-    eps = 1e-6
-    cols = []
-    for j in range(model.n):
-        d = torch.zeros(model.n, dtype=F64)
-        d[j] = eps
-        cols.append(lie.log_se3(lie.inv_se3(model.frame(q - d, "tip")) @ model.frame(q + d, "tip")) / (2 * eps))
-    torch.testing.assert_close(model.station_jacobian(q, "tip"), torch.stack(cols, -1), rtol=0, atol=1e-8)
+    torch.testing.assert_close(model.station_jacobian(q, "tip"), frame_jacobian_fd(model, q, "tip"),
+                               rtol=0, atol=1e-8)
 
 
 def test_a_model_without_inputs_solves():
