@@ -120,6 +120,38 @@ class ShapeNetwork(nn.Module):
         """Differentiable physical map u -> q (for training with physics losses). (..., 4) -> (..., 16)."""
         return self.destandardize(self.net(self.scale_inputs(u)))
 
+    def physical_jacobian(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The physical map and its Jacobian in one forward-mode pass, without autograd:
+        u (..., n_inputs) [N] -> q (..., n_outputs) and dq/du (..., n_outputs, n_inputs).
+
+        The tangents of the n_inputs directions travel with the activations (a Linear layer
+        multiplies them by its weight, tanh by 1 - tanh^2, relu by its 0/1 slope), which for a few
+        inputs is several times cheaper than reverse mode over every output. Other activations fall
+        back to autograd.
+        """
+        u = torch.as_tensor(u, dtype=_F64).detach()
+        if self.config.activation not in ("tanh", "relu"):
+            uu = u.requires_grad_(True)
+            with torch.enable_grad():
+                q = self.physical(uu)
+                n = q.shape[-1]
+                eye = torch.eye(n, dtype=_F64).reshape(n, *([1] * (q.ndim - 1)), n).expand(n, *q.shape)
+                (G,) = torch.autograd.grad(q, uu, eye, is_grads_batched=True)
+            return q.detach(), torch.movedim(G, 0, -2)
+        with torch.no_grad():
+            x = self.scale_inputs(u)
+            T = torch.diag(2 / (self.u_max - self.u_min)).expand(*u.shape[:-1], -1, -1)   # dx/du
+            for layer in self.net:
+                if isinstance(layer, nn.Linear):
+                    x, T = layer(x), layer.weight @ T
+                elif isinstance(layer, nn.Tanh):
+                    x = torch.tanh(x)
+                    T = (1 - x * x)[..., None] * T
+                else:
+                    T = (x > 0).to(_F64)[..., None] * T
+                    x = torch.relu(x)
+            return self.destandardize(x), self.q_std[:, None] * T
+
     def predict(self, u, warn: bool = True) -> torch.Tensor:
         """Physical u (..., n_inputs) [N] -> physical q (..., n_outputs), without autograd.
 

@@ -303,8 +303,9 @@ class ChainModel:
             return ChainState(**{**fields, "q": q})
         return self.state_block(q, jacobian)
 
-    def state_block(self, q: torch.Tensor, jacobian: bool = True) -> ChainState:
-        """:meth:`state` without checks (contract kernel). q (..., n) float64."""
+    def state_block(self, q: torch.Tensor, jacobian: bool = True, closure: bool = True) -> ChainState:
+        """:meth:`state` without checks (contract kernel). q (..., n) float64. ``closure=False`` skips
+        the connections (e and A are then empty), for kinematics that do not need them."""
         q_loc = self.local_coordinates(q)
         lead = q.shape[:-1]
         if self.free_rods:
@@ -331,7 +332,7 @@ class ChainModel:
                 else:
                     J_base.append(None)
         bases = torch.stack(bases, dim=-3)
-        if not self.n_c:
+        if not self.n_c or not closure:
             e = q.new_zeros((*lead, 0))
             A = q.new_zeros((*lead, 0, self.n)) if jacobian else None
             return ChainState(q, q_loc, bases, g_rel, Y, T_free, e, A, J_base if jacobian else None)
@@ -422,7 +423,12 @@ class ChainModel:
         M = len(self.marker_names)
         if q.numel() == 0:
             return q.new_empty((*q.shape[:-1], M, 3))
-        return self.marker_positions(self.state_block(q, jacobian=False))
+        if M and self._single(q):
+            return self.traced("markers", self._marker_block, q.reshape(1, self.n)).reshape(*q.shape[:-1], M, 3)
+        return self._marker_block(q)
+
+    def _marker_block(self, q: torch.Tensor) -> torch.Tensor:
+        return self.marker_positions(self.state_block(q, jacobian=False, closure=False))
 
     def marker_jacobian(self, q) -> torch.Tensor:
         """d(markers)/dq: the world-frame position Jacobian of every marker. (..., n) -> (..., M, 3, n).
@@ -430,14 +436,33 @@ class ChainModel:
         From the body Jacobians of the marker frames (eq. 5): dp/dq = R J_v, with R the frame's rotation
         and J_v the linear rows of its body Jacobian.
         """
-        st = self.state(self.check_q(q))
-        out = []
-        for s in self.marker_names:
-            end = self._ends[s]
-            R = self._end_pose(st.bases, st.g_rel, end)[..., :3, :3]
-            J = self._end_jacobian(st.g_rel, st.Y, st.base_jacobians, end)
-            out.append(R @ J[..., 3:, :])
-        return torch.stack(out, dim=-3)
+        return self.marker_kinematics(q)[1]
+
+    def marker_kinematics(self, q) -> tuple[torch.Tensor, torch.Tensor]:
+        """The markers and their Jacobian in one kinematics pass (no closure terms):
+        (..., n) -> positions (..., M, 3) [m] and dp/dq (..., M, 3, n), as :meth:`markers` and
+        :meth:`marker_jacobian`. One input at a time runs through the traced fast path."""
+        q = self.check_q(q)
+        M = len(self.marker_names)
+        if q.numel() == 0 or not M:
+            return q.new_empty((*q.shape[:-1], M, 3)), q.new_empty((*q.shape[:-1], M, 3, self.n))
+        if self._single(q):
+            flat = self.traced("marker-kinematics", self._marker_kinematics_flat, q.reshape(1, self.n))
+            p, J = flat[0, :3 * M], flat[0, 3 * M:]
+            return p.reshape(*q.shape[:-1], M, 3), J.reshape(*q.shape[:-1], M, 3, self.n)
+        return self._marker_kinematics(q)
+
+    def _marker_kinematics(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        st = self.state_block(q, jacobian=True, closure=False)
+        ends = [self._ends[s] for s in self.marker_names]
+        g = torch.stack([self._end_pose(st.bases, st.g_rel, end) for end in ends], dim=-3)   # (..., M, 4, 4)
+        J = torch.stack(self._end_jacobians(st.g_rel, st.Y, st.base_jacobians, ends), dim=-3)
+        return g[..., :3, 3], g[..., :3, :3] @ J[..., 3:, :]
+
+    def _marker_kinematics_flat(self, q: torch.Tensor) -> torch.Tensor:
+        """(B, n) -> (B, 3M + 3Mn): positions then the Jacobian, flattened (one tensor for a trace)."""
+        p, J = self._marker_kinematics(q)
+        return torch.cat([p.reshape(len(q), -1), J.reshape(len(q), -1)], dim=-1)
 
     def marker_positions(self, st: ChainState) -> torch.Tensor:
         """Marker positions [m] from a state (contract kernel). Returns (..., M, 3)."""

@@ -76,12 +76,15 @@ class StaticModel(Protocol):
     def marker_jacobian(self, q) -> torch.Tensor:
         """d(markers)/dq in the world frame: (..., M, 3, n)."""
 
+    def marker_kinematics(self, q) -> tuple[torch.Tensor, torch.Tensor]:
+        """The markers (..., M, 3) and d(markers)/dq (..., M, 3, n) in one kinematics pass."""
+
     def actuation_force(self, q, u) -> torch.Tensor:
         """B_q(q) u, the input-driven generalised force: (..., n)."""
 
     # -- kernels (checked inputs, one batch shape) ---------------------------------------------
-    def state_block(self, q: torch.Tensor, jacobian: bool = True):
-        """``state`` without checks."""
+    def state_block(self, q: torch.Tensor, jacobian: bool = True, closure: bool = True):
+        """``state`` without checks; ``closure=False`` leaves out the connections' e and A."""
 
     def force_block(self, st, u: torch.Tensor) -> torch.Tensor:
         """F = B_q u + F_g - K q (eq. 10) at a state: (..., n)."""

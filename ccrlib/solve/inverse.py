@@ -5,12 +5,17 @@
     phi(u) = 1/2 sum_k w_k ||p_k(q*(u)) - p_k^target||^2,   lo <= u <= hi,
 
 over the inputs, where q*(u) is the equilibrium (exact model) or a network's prediction (``net``),
-by a projected Levenberg-Marquardt iteration on the bounded box: the Jacobian dp/du comes from the
-implicit differentiation of the KKT system (:mod:`ccrlib.solve.sensitivity`) or from the network's
-autograd; variables at a bound whose gradient pushes outwards are held there; every step is clipped
-into the box. Markers whose target is NaN are not targeted (w_k = 0). Several starts (the box's
-centre and seeded random points) run as one batch and the best is kept, because the misfit is not
-convex. With a network and ``refine=True`` the network's answer is refined with the exact model.
+by a projected Levenberg-Marquardt iteration on the bounded box. The residuals are exact (full
+equilibrium solves, or the network's q); the Jacobian dp/du is the markers' analytic Jacobian (one
+kinematics pass with the markers) times dq/du: for the exact model the implicit derivative of the
+KKT system with the model's interpolated table of KKT Jacobians (``jacobian="table"`` of
+:func:`~ccrlib.solve.sensitivity.equilibrium_sensitivity`, about 2e-4 relative off the exact dq/du and
+ten times cheaper; a reached target is still met exactly, and an unreachable one's misfit is
+stationary to that accuracy), for a network its forward-mode Jacobian. Variables at a bound whose
+gradient pushes outwards are held there; every step is clipped into the box. Markers whose target
+is NaN are not targeted (w_k = 0). Several starts (the box's centre and seeded random points) run
+as one batch and the best is kept, because the misfit is not convex. With a network and
+``refine=True`` the network's answer is refined with the exact model.
 
 Whatever the method, ``markers`` and ``error`` of the result are the *exact model's* at the returned
 u, so the error a user reads is the true one. A target outside the reachable set gives the best
@@ -78,12 +83,6 @@ def _check(model, target, bounds, net):
                              f"coordinates; this model has n_u = {model.n_u}, n = {model.n}: a network trained for "
                              "another platform?")
     return p, mask, lo, hi
-
-
-def _residuals(model, q, p, mask):
-    """Weighted marker residuals (B, 3M) [m] of configurations q (B, n)."""
-    r = (model.markers(q) - torch.nan_to_num(p)) * mask[..., None]
-    return r.reshape(len(q), -1)
 
 
 def _lm(fun_and_jac, u0, lo, hi, max_iter, tol):
@@ -161,8 +160,11 @@ def solve_inputs(model, target: dict, bounds=None, net=None, refine: bool = True
     rand = lo + (hi - lo) * torch.rand(T, max(starts - 1, 0), nu, dtype=_F64, generator=gen)
     u_starts = torch.cat([centre, rand], dim=1)                               # (T, S, n_u)
 
-    def markers_jac(q):
-        return model.marker_jacobian(q.detach()).reshape(len(q), 3 * M, model.n)     # (B, 3M, n)
+    def kinematics(q, pp, mm):
+        """Weighted residuals (B, 3M) and their Jacobian d r/d q (B, 3M, n), one kinematics pass."""
+        m, Jq = model.marker_kinematics(q.detach())
+        r = ((m - torch.nan_to_num(pp)) * mm[..., None]).reshape(len(q), -1)
+        return r, Jq.reshape(len(q), 3 * M, model.n) * mm.repeat_interleave(3, -1)[..., None]
 
     def exact(pp, mm):
         state = {"sol": None}
@@ -170,25 +172,15 @@ def solve_inputs(model, target: dict, bounds=None, net=None, refine: bool = True
         def fun_and_jac(u):
             sol = solve_equilibrium(model, u, q0=state["sol"], warn=False)      # warm after the first
             state["sol"] = sol
-            r = _residuals(model, sol.q, pp, mm)
-            J = (markers_jac(sol.q) * mm.repeat_interleave(3, -1)[..., None]) @ equilibrium_sensitivity(model, sol)
-            return r, J
+            r, Jq = kinematics(sol.q, pp, mm)
+            return r, Jq @ equilibrium_sensitivity(model, sol, jacobian="table")
         return fun_and_jac
 
     def network(pp, mm):
-        n = model.n
-
         def fun_and_jac(u):
-            # dq/du of the network by reverse mode (n cotangents through the network only), then the
-            # markers' analytic Jacobian at the network's q.
-            uu = u.detach().requires_grad_(True)
-            with torch.enable_grad():
-                q = net.physical(uu)
-                eye = torch.eye(n, dtype=_F64)[:, None, :].expand(n, len(u), n)
-                (G,) = torch.autograd.grad(q, uu, eye, is_grads_batched=True)
-            q = q.detach()
-            J = (markers_jac(q) * mm.repeat_interleave(3, -1)[..., None]) @ G.permute(1, 0, 2)
-            return _residuals(model, q, pp, mm), J
+            q, G = net.physical_jacobian(u)                                     # forward mode, (B, n, n_u)
+            r, Jq = kinematics(q, pp, mm)
+            return r, Jq @ G
         return fun_and_jac
 
     # The centre of the box first; only targets it does not reach try the other starts (all at once).

@@ -37,13 +37,36 @@ def input_jacobian(model, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor) -
     return G.permute(1, 0, 2)
 
 
-def equilibrium_sensitivity(model, solution) -> torch.Tensor:
+def input_jacobian_differences(model, q: torch.Tensor, u: torch.Tensor, h: float = 1e-6) -> torch.Tensor:
+    """dF/du of the KKT residual by central differences of the actuation: (B, n), (B, n_u) -> (B, N, n_u).
+
+    u enters F only through -B_q(q) u, piecewise linear in u (a tendon pair hands over at u_i = 0),
+    so the differences are exact to rounding except within h [N] of a hand-over. One batched
+    evaluation of the actuation (2 n_u inputs per sample) instead of an autograd pass per output.
+    """
+    B, nu, n = len(u), model.n_u, model.n
+    step = h * torch.clamp(u.abs(), min=1.0)                                          # (B, n_u)
+    d = torch.diag_embed(step)                                                        # (B, n_u, n_u)
+    uu = torch.cat([u[:, None, :] + d, u[:, None, :] - d], dim=1).reshape(-1, nu)
+    f = model.actuation_block(q.repeat_interleave(2 * nu, 0), uu).reshape(B, 2, nu, n)
+    dF = -(f[:, 0] - f[:, 1]) / (2 * step[..., None])                                 # (B, n_u, n)
+    return torch.cat([dF.transpose(-1, -2), q.new_zeros(B, model.n_c, nu)], dim=-2)
+
+
+def equilibrium_sensitivity(model, solution, jacobian: str = "exact") -> torch.Tensor:
     """dq/du (..., n, n_u) of the equilibria of a :class:`~ccrlib.solve.equilibrium.EquilibriumSolution`.
 
     Needs the solution's inputs (``solution.u``). One KKT Jacobian and one linear solve per sample.
+    ``jacobian="exact"``: the KKT Jacobian by autograd (dq/du to rounding). ``jacobian="table"``:
+    the model's interpolated table of KKT Jacobians (:func:`~ccrlib.solve.equilibrium.jacobian_model`)
+    and dF/du by differences of the actuation, an order of magnitude cheaper and about 2e-4 relative
+    off the exact dq/du on the paper's platform (tests/solve/test_sensitivity.py): for iterations that
+    only need a good direction (the inverse statics); models without a table get the exact one.
     """
-    from .equilibrium import kkt_jacobian
+    from .equilibrium import jacobian_model, kkt_jacobian
 
+    if jacobian not in ("exact", "table"):
+        raise ValueError(f"jacobian must be 'exact' or 'table', got {jacobian!r}")
     if solution.u is None:
         raise ValueError("equilibrium_sensitivity needs the solution's inputs (EquilibriumSolution.u is None)")
     n, nc, nu = model.n, model.n_c, model.n_u
@@ -52,8 +75,12 @@ def equilibrium_sensitivity(model, solution) -> torch.Tensor:
     q = solution.q.detach().reshape(B, n)
     lam = solution.lam.detach().reshape(B, nc)
     u = torch.as_tensor(solution.u, dtype=_F64).detach().reshape(B, nu)
-    J = kkt_jacobian(model, q, lam, u)
-    dx = -torch.linalg.solve(J, input_jacobian(model, q, lam, u))
+    J = jacobian_model(model, u) if jacobian == "table" else None
+    if J is None:
+        J, dF = kkt_jacobian(model, q, lam, u), input_jacobian(model, q, lam, u)
+    else:
+        dF = input_jacobian_differences(model, q, u)
+    dx = -torch.linalg.solve(J, dF)
     return dx[:, :n].reshape(*batch, n, nu)
 
 

@@ -146,6 +146,22 @@ def test_physical_is_destandardized_network_of_scaled_inputs():
 # =============================================================================================
 # predict
 # =============================================================================================
+@pytest.mark.parametrize("activation", ["tanh", "relu", "gelu"])
+def test_physical_jacobian_equals_the_physical_map_and_its_autograd_jacobian(activation):
+    torch.manual_seed(0)
+    net = ShapeNetwork(NetworkConfig(activation=activation), U_MIN, U_MAX, Q_MEAN, Q_STD)
+    u = inputs_in_range(5)
+    q, J = net.physical_jacobian(u)
+    assert q.shape == (5, 16) and J.shape == (5, 16, 4) and not J.requires_grad
+    with torch.no_grad():
+        torch.testing.assert_close(q, net.physical(u), rtol=0, atol=path_tol(q))
+    ref = torch.stack([torch.autograd.functional.jacobian(net.physical, u[i]) for i in range(5)])
+    torch.testing.assert_close(J, ref, rtol=0, atol=path_tol(ref, rel=1e-12))
+    q1, J1 = net.physical_jacobian(u[0])           # no batch dimension
+    assert q1.shape == (16,) and J1.shape == (16, 4)
+    torch.testing.assert_close(J1, J[0], rtol=0, atol=path_tol(ref, rel=1e-12))
+
+
 
 @pytest.mark.parametrize("bad", [torch.zeros(5, 3), torch.zeros(5, 16), torch.zeros(4, 5), torch.tensor(1.0)])
 def test_predict_rejects_wrong_shape_naming_u(bad):

@@ -463,3 +463,24 @@ def test_fast_path_not_used_when_gradients_are_wanted():
     assert r.requires_grad
     (g,) = torch.autograd.grad(r.sum(), q)
     assert torch.isfinite(g).all()
+
+
+def test_marker_kinematics_is_markers_and_their_jacobian_batched_and_single():
+    """One pass gives the markers and d(markers)/dq: equal to ``markers``, to central differences of
+    it, and the traced single-input path equal to the eager batched one."""
+    model = platform()
+    gen = torch.Generator().manual_seed(3)
+    q = equilibrium().q + 0.05 * torch.randn(3, model.n, dtype=F64, generator=gen)
+    p, J = model.marker_kinematics(q)
+    assert p.shape == (3, 8, 3) and J.shape == (3, 8, 3, model.n)
+    torch.testing.assert_close(p, model.markers(q), rtol=0, atol=path_tol(p))
+    torch.testing.assert_close(J, model.marker_jacobian(q), rtol=0, atol=path_tol(J))
+    fd = central_difference(lambda x: model.markers(x), q[0])
+    assert float((J[0] - fd).abs().max()) < 1e-8 * float(fd.abs().max())
+    for i in range(3):          # one input at a time: the traced path
+        p_i, J_i = model.marker_kinematics(q[i])
+        torch.testing.assert_close(p_i, p[i], rtol=0, atol=path_tol(p))
+        torch.testing.assert_close(J_i, J[i], rtol=0, atol=path_tol(J))
+        torch.testing.assert_close(model.markers(q[i]), p[i], rtol=0, atol=path_tol(p))
+    e_p, e_J = model.marker_kinematics(q[:0])
+    assert e_p.shape == (0, 8, 3) and e_J.shape == (0, 8, 3, model.n)

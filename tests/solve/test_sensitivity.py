@@ -8,7 +8,7 @@ import torch
 
 from ccrlib import load_platform, make_platform, solve_equilibrium
 from ccrlib.solve.equilibrium import EquilibriumSolution
-from ccrlib.solve.sensitivity import equilibrium_sensitivity
+from ccrlib.solve.sensitivity import equilibrium_sensitivity, input_jacobian, input_jacobian_differences
 
 F64 = torch.float64
 H = 1e-4        # central differences: truncation ~ H^2 |q'''| ~ 1e-8 relative here
@@ -58,6 +58,22 @@ def test_autograd_through_the_solver_gives_the_marker_gradient(paper):
     fd = torch.stack([(f(U + H * torch.eye(4, dtype=F64)[k]) - f(U - H * torch.eye(4, dtype=F64)[k])) / (2 * H)
                       for k in range(4)], dim=-1)
     assert float((g - fd).abs().max() / fd.abs().max()) < 1e-6
+
+
+def test_table_sensitivity_is_close_to_the_exact_one(paper):
+    """jacobian="table" (interpolated KKT Jacobians, differences of the actuation) is a good direction:
+    about 2e-4 relative off the exact dq/du (the table's interpolation error, through the solve); its
+    dF/du is exact to rounding away from a tendon hand-over."""
+    sol = solve_equilibrium(paper, U, tol=1e-13)
+    exact = equilibrium_sensitivity(paper, sol)
+    table = equilibrium_sensitivity(paper, sol, jacobian="table")
+    rel = float((table - exact).abs().max() / exact.abs().max())
+    assert 0 < rel < 1e-3
+    dF = input_jacobian(paper, sol.q, sol.lam, sol.u)
+    torch.testing.assert_close(input_jacobian_differences(paper, sol.q, sol.u), dF, rtol=0,
+                               atol=1e-8 * float(dF.abs().max()))
+    with pytest.raises(ValueError, match="jacobian must be"):
+        equilibrium_sensitivity(paper, sol, jacobian="approximate")
 
 
 def test_batched_sensitivity_equals_per_sample(paper):
