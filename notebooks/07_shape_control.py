@@ -125,14 +125,17 @@ inverse
 
 # %% [markdown]
 # In the full run: the network-only inverse has the network's accuracy (a median of 1.2 µm, at most
-# 4 µm) at some 15-20 ms per target one at a time; refined by the exact model it reaches the
-# solver's precision in less than half the exact inverse's time from the centre of the box (the
-# table's last column), because the refinement starts next to the answer. Batched over 50 targets
-# the same calls cost about 1 ms (network only) and 85 ms (exact) per target
-# (`benchmarks/inverse_speed.py`): one target at a time
-# is dominated by the fixed cost of each kinematics evaluation and of the one exact solve that
-# reports the true error. For the unreachable targets every method returns an in-bounds u whose
-# misfit is the distance to the reachable set (about 1 mm for shifts of 0.5–2 mm).
+# 4 µm) at about 8 ms per target one at a time, of which about 4 ms is the one exact solve that
+# reports the true error; the exact inverse, and the network refined by the exact model, reach the
+# solver's precision (about 0.01 µm) in 15-18 ms (the table's last column). Batched over 50 targets
+# the same calls cost about 0.8 ms (network only) and 1.5-2 ms (exact) per target
+# (`benchmarks/inverse_speed.py`): one target at a time is dominated by the fixed cost of each
+# kinematics evaluation (a few hundred microseconds even through the traced single-input path).
+# The exact search is cheap because its Jacobian uses the model's table of KKT Jacobians (dq/du
+# within about 2e-4 of the exact one) while every residual is an exact solve. For the unreachable
+# targets every method returns an in-bounds u whose misfit is the distance to the reachable set
+# (about 1 mm for shifts of 0.5–2 mm); they cost more, because the centre start does not reach them
+# and all four starts iterate to a stationary point.
 
 # %% [markdown]
 # ## 3. The reachable set
@@ -273,7 +276,7 @@ control
 # **Which controller a lab should use** (the full run, on the synthetic proxy). Every closed loop
 # brings the measured error to the noise floor in one step; what differs is the true error left and
 # the cost. The exact nominal model's Jacobian leaves the least (0.019 mm) but costs a model solve and
-# its derivatives per step (22 ms per target); the simulation network's Jacobian comes within a
+# its derivatives per step (20-25 ms per target); the simulation network's Jacobian comes within a
 # micrometre of it (0.020 mm) at 0.09 ms. The fine-tuned network is the best open loop (0.042 mm
 # against 0.198 mm for the simulation network) but the worse Jacobian in closed loop (0.033 mm):
 # fine-tuning on noisy measurements fits the plant's values better than its slopes. A lab should
