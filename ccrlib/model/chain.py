@@ -30,7 +30,7 @@ import torch
 
 from .bases import SegmentedBasis, StrainBasis
 from .description import PlatformDescription
-from .lie import Ad, Ad_inv, Ad_inv_apply, all_branches, exp_se3, inv_se3, log_se3
+from .lie import SERIES_T, Ad, Ad_inv, Ad_inv_apply, all_branches, exp_se3, inv_se3, log_se3
 from .rod import RodStack, quadrature_grid
 
 __all__ = ["ChainModel", "ChainState", "BATCH_BLOCK"]
@@ -463,6 +463,54 @@ class ChainModel:
         """(B, n) -> (B, 3M + 3Mn): positions then the Jacobian, flattened (one tensor for a trace)."""
         p, J = self._marker_kinematics(q)
         return torch.cat([p.reshape(len(q), -1), J.reshape(len(q), -1)], dim=-1)
+
+    def kinematic_structure(self) -> dict:
+        """Everything the forward kinematics needs, as plain data (lists of floats), for a port of it
+        to another language (the book's interactive page evaluates it in JavaScript).
+
+        Keys: ``n``, ``R``, ``S``, ``K``, ``m``; ``gather`` (n, R m): the rods' coordinates
+        q_loc = q @ gather, rod r's in columns r m .. r m + m - 1; ``h`` (R, K) step lengths [m]
+        (zero past a rod's tip); ``phi`` (R, K, 2, 6, m): the strain bases at the two Gauss points of
+        each step, xi = phi q_r + xi_star; ``xi_star`` (6,); ``magnus_c``: the sqrt(3)/12 of the
+        Zanna increment Omega = h/2 (xi1 + xi2) + c h^2 ad_xi1 xi2; ``series_t``: the theta^2 below
+        which the exponential's angle functions use their Taylor series; ``bases`` per rod:
+        ``{"kind": "world", "pose": (4, 4)}`` or ``{"kind": "free", "twist": [6 indices into q]}``
+        (pose exp(twist)); ``markers`` and the connections' ends ``{"a", "b"}`` as
+        ``{"rod", "station", "offset": (4, 4) or None}`` (pose = base g_rel[station] offset); names,
+        tips and input ranges. A station's pose relative to its rod's base is the product of
+        exp(Omega_k) over the steps before it.
+
+        :raises ValueError: for a rod mounted on another rod's station (not expressed here).
+        """
+        st = self.stack
+
+        def floats(x):
+            return torch.as_tensor(x, dtype=_F64).tolist()
+
+        def end(e):
+            r, s, off = e
+            return {"rod": int(r), "station": int(s), "offset": None if off is None else floats(off)}
+
+        bases = []
+        for r, kind in enumerate(self._base_kind):
+            if kind == "world":
+                bases.append({"kind": "world", "pose": floats(self._fixed_bases[r])})
+            elif kind == "free":
+                f = self.free_rods.index(r)
+                bases.append({"kind": "free", "twist": [int(i) for i in self._pose_idx.reshape(-1, 6)[f]]})
+            else:
+                raise ValueError(f"rod {self.rod_names[r]} is mounted on another rod: kinematic_structure "
+                                 "expresses world-fixed and free bases only")
+        return {
+            "platform": self.name, "n": self.n, "n_u": self.n_u,
+            "R": st.R, "S": st.S, "K": st.K, "m": st.m,
+            "gather": floats(self._gather), "h": floats(st.h), "phi": floats(st.phi_z),
+            "xi_star": floats(st.xi_star), "magnus_c": float(st._magnus_c), "series_t": SERIES_T,
+            "bases": bases, "tips": [int(t) for t in self.tips], "rod_names": list(self.rod_names),
+            "marker_names": list(self.marker_names), "markers": [end(self._ends[s]) for s in self.marker_names],
+            "connections": [{"a": end(a), "b": end(b)} for a, b in zip(self._ends_a, self._ends_b)],
+            "input_names": list(self.input_names), "input_ranges": floats(self.input_ranges),
+        }
 
     def marker_positions(self, st: ChainState) -> torch.Tensor:
         """Marker positions [m] from a state (contract kernel). Returns (..., M, 3)."""

@@ -76,6 +76,9 @@ class StaticModel(Protocol):
     def marker_jacobian(self, q) -> torch.Tensor:
         """d(markers)/dq in the world frame: (..., M, 3, n)."""
 
+    def kinematic_structure(self) -> dict:
+        """The forward kinematics as plain data (bases, strain bases, stations), for ports of it."""
+
     def marker_kinematics(self, q) -> tuple[torch.Tensor, torch.Tensor]:
         """The markers (..., M, 3) and d(markers)/dq (..., M, 3, n) in one kinematics pass."""
 

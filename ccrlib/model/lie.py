@@ -25,7 +25,7 @@ import torch
 __all__ = [
     "skew", "unskew", "hat", "vee", "ad", "coad", "Ad", "Ad_inv", "coAd", "inv_se3",
     "exp_se3", "log_se3", "dexp", "ad_apply", "se3_coefficients", "dexp_coefficients", "dexp_apply", "Ad_apply",
-    "Ad_dexp_apply", "Ad_inv_apply", "rotation_y",
+    "Ad_dexp_apply", "Ad_inv_apply", "rotation_y", "SERIES_T",
 ]
 
 _F64 = torch.float64
@@ -47,7 +47,7 @@ def all_branches():
 
 # theta^2 below which the series are used. The series below converge to < 1e-17 there, and the
 # closed forms lose at most about eps / theta relative precision above it.
-_SERIES_T = 0.25
+SERIES_T = 0.25
 _LOG_SERIES_T = 0.01
 
 # Taylor coefficients in t = theta^2 (derived with sympy; see tests/test_lie.py for checks).
@@ -230,7 +230,7 @@ def se3_coefficients(xi: torch.Tensor) -> torch.Tensor:
     ``(a, b, c, f1, f2, f3, f4)`` with a = sin(th)/th, b = (1 - cos th)/th^2, c = (th - sin th)/th^3
     (exp) and ``dexp = I + f1 ad + f2 ad^2 + f3 ad^3 + f4 ad^4``; all even in theta = |w|.
     """
-    return _coefficients((xi[..., :3] ** 2).sum(-1), _SERIES_T, _SE3_SERIES, _se3_closed)
+    return _coefficients((xi[..., :3] ** 2).sum(-1), SERIES_T, _SE3_SERIES, _se3_closed)
 
 
 def exp_se3(xi: torch.Tensor, coefficients: torch.Tensor | None = None) -> torch.Tensor:

@@ -122,12 +122,13 @@ def _chromium() -> str:
                 "the browser check of the book is skipped")
 
 
-def _browse(exe: str, page: Path, profile: Path, *args: str) -> subprocess.CompletedProcess:
+def _browse(exe: str, page: Path, profile: Path, *args: str, query: str = "",
+            size: str = "1280,2400") -> subprocess.CompletedProcess:
     cmd = [
         exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        f"--user-data-dir={profile}", "--window-size=1280,2400", "--hide-scrollbars",
-        "--virtual-time-budget=10000", *args, page.as_uri(),
+        f"--user-data-dir={profile}", f"--window-size={size}", "--hide-scrollbars",
+        "--virtual-time-budget=10000", *args, page.as_uri() + query,
     ]  # fmt: skip
     # The timeout guards against the hang the tooling notes describe (redirect pages).
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
@@ -161,3 +162,67 @@ def test_pages_render_in_headless_chromium(html: Path, tmp_path: Path) -> None:
         gray = im.convert("L")
         lo, hi = gray.getextrema()
         assert im.size == (1280, 2400) and hi - lo > 100, "blank screenshot"
+
+
+def _prediction(dom: str) -> dict:
+    import html as html_lib
+    import json
+
+    m = re.search(r'<pre id="prediction"[^>]*>([^<]*)</pre>', dom)
+    assert m and m.group(1).strip(), "the page wrote nothing into <pre id=\"prediction\">"
+    return json.loads(html_lib.unescape(m.group(1)))
+
+
+def test_interactive_page_computes_what_python_does(html: Path, smoke_results: Path, tmp_path: Path) -> None:
+    """The page, opened at several ?u=, evaluates the exported PINN and the GVS kinematics in the
+    browser: its markers equal net.predict(u) then model.markers in Python within 1e-9 m; on a grid
+    node it shows the exact equilibrium; its sliders are labelled inputs; it draws something, also
+    in a narrow window."""
+    import torch
+
+    from ccrlib import load_model, make_platform, solve_equilibrium
+
+    exe = _chromium()
+    page = html / "interactive.html"
+    assert page.is_file() and (html / "_static" / "interactive" / "ccr_data.js").is_file()
+    net = load_model(smoke_results / "models" / "pinn_full.pt")
+    model = make_platform()
+    for u, on_grid in (([0.0, 0.0, 0.0, 0.0], True), ([1.0, -2.0, 3.0, 0.5], False),
+                       ([5.0, -5.0, 2.0, -4.0], True), ([-3.3, 4.1, 0.7, -1.95], False)):
+        proc = _browse(exe, page, tmp_path / "profile", "--dump-dom", query="?u=" + ",".join(map(str, u)))
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        dom = proc.stdout
+        for name in ("u1", "u2", "u3", "u4"):
+            assert f'<label for="{name}">' in dom and f'id="{name}"' in dom, name
+        got = _prediction(dom)
+        assert got["u"] == u
+        ut = torch.tensor(u, dtype=torch.float64)
+        q = net.predict(ut)
+        markers = model.markers(q)
+        assert len(got["markers"]) == 8 and len(got["closure_um"]) == 2
+        err = (torch.tensor(got["markers"], dtype=torch.float64) - markers).abs().max()
+        assert float(err) < 1e-9, f"u = {u}: the page's markers are {float(err):.3g} m off Python's"
+        assert float((torch.tensor(got["q"], dtype=torch.float64) - q).abs().max()) < 1e-9 * float(q.abs().max())
+        assert all(c >= 0 and c < 1e4 for c in got["closure_um"])
+        if on_grid:
+            exact = model.markers(solve_equilibrium(model, ut).q)
+            assert got["exact"] is not None, f"u = {u} is a grid node: the exact equilibrium should show"
+            assert float((torch.tensor(got["exact"]["markers"], dtype=torch.float64) - exact).abs().max()) < 1e-9
+            rms = float(((markers - exact) ** 2).sum(-1).mean().sqrt()) * 1e3
+            assert abs(got["exact"]["rms_mm"] - rms) < 1e-6
+        else:
+            assert got["exact"] is None
+    proc = _browse(exe, page, tmp_path / "profile", "--dump-dom", query="?u=1,abc")
+    assert "?u= needs 4 comma-separated numbers" in proc.stdout
+    assert _prediction(proc.stdout)["u"] == [0, 0, 0, 0]
+    from PIL import Image
+
+    for size in ("1280,1400", "420,1400"):      # a desktop and a narrow (phone) window
+        shot = tmp_path / f"interactive-{size.replace(',', 'x')}.png"
+        proc = _browse(exe, page, tmp_path / "profile", f"--screenshot={shot}", query="?u=2,1,-3,0", size=size)
+        assert shot.is_file(), f"no screenshot: {proc.stderr[-2000:]}"
+        with Image.open(shot) as im:
+            colours = im.convert("RGB").getcolors(maxcolors=1 << 16)
+            # the arms' colours: CR1 blue (31, 119, 180) and CR2 orange (255, 127, 14), drawn in the view
+            present = {c for _, c in colours or []}
+            assert (31, 119, 180) in present and (255, 127, 14) in present, f"{size}: the robot is not drawn"

@@ -1,0 +1,124 @@
+"""The book's interactive page: the assets that let a browser evaluate the full-data PINN and the
+platform's GVS kinematics by itself.
+
+The page (``book/interactive.md`` with ``book/interactive/ccr_view.js``) moves the four tendon
+inputs with sliders and draws what the network predicts. Nothing is computed on a server: when the
+book is built, :func:`write_assets` writes one script, ``ccr_data.js``, that defines
+``window.CCR_INTERACTIVE`` with
+
+* ``network``: the weights, biases and normalisation of ``results/models/pinn_full.pt``
+  (:func:`network_asset`), which the page evaluates in float64 (JavaScript numbers are IEEE
+  doubles, and JSON carries each weight's shortest round-trip decimal, so the page holds the very
+  doubles torch holds);
+* ``kinematics``: what the GVS forward kinematics of this platform needs
+  (:meth:`ccrlib.model.chain.ChainModel.kinematic_structure`): each rod's Gauss-point strain bases,
+  step lengths and reference strain, the map from q to the rods' coordinates, the bases' poses, and
+  the stations of the markers and of the connections' ends; the page applies the same Zanna/Magnus
+  increments and the same exponential map (with the same series switch) as :mod:`ccrlib.model.rod`
+  and :mod:`ccrlib.model.lie`;
+* ``exact``: exact equilibria at the nodes of an input grid (:func:`exact_asset`; the 11^4 grid of
+  the datasets by default), as little-endian float64 in base64, for the comparison the page shows
+  when the sliders sit on a node.
+
+A script rather than a JSON file, because a page opened from disk (``file://``) may not fetch
+files, but may load scripts.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+__all__ = ["network_asset", "exact_asset", "write_assets", "ASSET_NAME", "PAGE_SCRIPT"]
+
+_F64 = torch.float64
+
+#: File name of the generated data script (in the book's ``_static/interactive/``).
+ASSET_NAME = "ccr_data.js"
+#: The committed page script, copied next to it.
+PAGE_SCRIPT = Path(__file__).resolve().parents[2] / "book" / "interactive" / "ccr_view.js"
+
+
+def _floats(x) -> list:
+    """Nested lists of Python floats (json writes each as its shortest round-trip decimal)."""
+    return torch.as_tensor(x, dtype=_F64).tolist()
+
+
+def network_asset(net) -> dict:
+    """The network as data for the page: ``{"activation", "layers": [{"weight", "bias"}], "u_min",
+    "u_max", "q_mean", "q_std"}``; weight (out, in), applied as ``W x + b``, then the activation on
+    every layer but the last (eqs. 20-22: inputs scaled to [-1, 1], outputs de-standardised).
+
+    :raises ValueError: for a network the page cannot evaluate (not a ShapeNetwork MLP with tanh
+        or relu hidden layers).
+    """
+    from ..learn.networks import ShapeNetwork
+
+    if not isinstance(net, ShapeNetwork):
+        raise ValueError(f"net must be a ShapeNetwork (load_model of a ShapeNetwork file), got {type(net).__name__}")
+    act = net.config.activation
+    if act not in ("tanh", "relu"):
+        raise ValueError(f"the page evaluates tanh and relu networks, this one has activation {act!r}")
+    layers = [m for m in net.net if isinstance(m, torch.nn.Linear)]
+    return {
+        "activation": act,
+        "n_inputs": net.config.n_inputs,
+        "n_outputs": net.config.n_outputs,
+        "layers": [{"weight": _floats(m.weight.detach()), "bias": _floats(m.bias.detach())} for m in layers],
+        "u_min": _floats(net.u_min), "u_max": _floats(net.u_max),
+        "q_mean": _floats(net.q_mean), "q_std": _floats(net.q_std),
+    }
+
+
+def exact_asset(model, points: int = 11) -> dict:
+    """Exact equilibria on the grid of ``points`` values per input over the input ranges (the
+    datasets' 11^4 grid by default): ``{"values": [per input], "q": base64 of (points^n_u, n)
+    little-endian float64, row-major, the last input varying fastest}``.
+
+    :raises RuntimeError: if an equilibrium of the grid does not converge (never silently wrong).
+    """
+    from ..solve.equilibrium import solve_equilibrium
+
+    if points < 2:
+        raise ValueError(f"points must be at least 2, got {points}")
+    axes = [torch.linspace(float(lo), float(hi), points, dtype=_F64) for lo, hi in model.input_ranges]
+    u = torch.cartesian_prod(*axes).reshape(-1, model.n_u)
+    sol = solve_equilibrium(model, u, warn=False)
+    if not bool(sol.converged.all()):
+        bad = u[~sol.converged]
+        raise RuntimeError(f"{len(bad)} equilibria of the page's exact table did not converge, "
+                           f"e.g. at u = {bad[0].tolist()}")
+    q = np.ascontiguousarray(sol.q.detach().numpy(), dtype="<f8")
+    return {"values": [a.tolist() for a in axes], "n": model.n, "q": base64.b64encode(q.tobytes()).decode("ascii")}
+
+
+def write_assets(net, model, dest: str | os.PathLike[str], points: int = 11, source: str = "") -> list[Path]:
+    """Write ``ccr_data.js`` (network, kinematics, exact table) and copy the page script into
+    ``dest``; atomically (a temporary file, then a rename). ``source`` says where the network came
+    from (shown on the page). Returns the written paths.
+
+    :raises ValueError: a network that does not match the model (inputs, coordinates).
+    """
+    if net.config.n_inputs != model.n_u or net.config.n_outputs != model.n:
+        raise ValueError(f"net maps {net.config.n_inputs} inputs to {net.config.n_outputs} coordinates; the "
+                         f"platform has n_u = {model.n_u}, n = {model.n}")
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    data = {"source": source, "network": network_asset(net), "kinematics": model.kinematic_structure(),
+            "exact": exact_asset(model, points)}
+    text = "// Generated by ccrlib.study.interactive: do not edit.\nwindow.CCR_INTERACTIVE = " \
+        + json.dumps(data, separators=(",", ":"), allow_nan=False) + ";\n"
+    out = []
+    for name, content in ((ASSET_NAME, text), (PAGE_SCRIPT.name, PAGE_SCRIPT.read_text(encoding="utf-8"))):
+        fd, tmp = tempfile.mkstemp(dir=dest, prefix=f".{name}.", suffix=".partial")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(content)
+        os.replace(tmp, dest / name)
+        out.append(dest / name)
+    return out
