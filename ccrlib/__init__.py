@@ -21,7 +21,8 @@ chain model and its contract), ``solve``, ``data``, ``learn``, ``study``.
 from .learn.networks import load_model
 from .model.contract import StaticModel
 from .model.description import DescriptionError, PlatformDescription
-from .model.platform import PlatformParameters, load_platform, make_platform
+from .model.displacement import DisplacementDrivenModel
+from .model.platform import PlatformParameters, build_model, load_platform, make_platform
 from .solve.baseline import BaselineResult, solve_lm_baseline
 from .solve.equilibrium import EquilibriumSolution, solve_equilibrium
 from .solve.guesses import arch_guess
@@ -30,4 +31,5 @@ from .solve.sensitivity import equilibrium_sensitivity
 
 __all__ = ["PlatformParameters", "make_platform", "load_platform", "PlatformDescription", "DescriptionError",
            "StaticModel", "solve_equilibrium", "EquilibriumSolution", "arch_guess", "solve_lm_baseline",
-           "BaselineResult", "load_model", "solve_inputs", "InverseResult", "equilibrium_sensitivity"]
+           "BaselineResult", "load_model", "solve_inputs", "InverseResult", "equilibrium_sensitivity", "build_model",
+           "DisplacementDrivenModel"]

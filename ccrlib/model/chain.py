@@ -179,7 +179,7 @@ class ChainModel:
         self._ends_a = [self._ends[c.a] for c in d.connections]
         self._ends_b = [self._ends[c.b] for c in d.connections]
 
-        self.gravity_vector = torch.tensor([0.0, 0.0, -d.gravity], dtype=_F64)
+        self.gravity_vector = d.gravity * torch.tensor(d.gravity_direction, dtype=_F64)
         stiffness = self.stack.stiffness()
         for rod, basis, Kr in zip(d.rods, bases, stiffness):
             # The quadrature must resolve the basis, or K is singular and the statics ill-posed.

@@ -18,6 +18,7 @@ README has a complete example) has these entries; this one is valid as printed::
     zanna_order = 4
     [loads]
     gravity = 9.81                  # [m/s^2] along world -z; 0 turns gravity off
+    # direction = [0, 0, -1]        # optional: the direction of gravity in the world (normalised)
     [[inputs]]                      # the model's inputs u, in this order
     name = "T"
     unit = "N"                      # N for tendons and forces, N m for moments
@@ -63,6 +64,8 @@ README has a complete example) has these entries; this one is valid as printed::
     span = [0.0, "$length"]         # optional: where it runs [m], default the whole rod
     input = "T"
     sign = 1                        # tension max(sign * u, 0): +1 pulls when u > 0, -1 when u < 0
+    # drive = "displacement"        # optional: the input is a stroke [m] (unit "m"), the shortening
+    # slack = 0.0                   #   sign * u of the tendon's free length; the tension is solved for
     [[point_loads]]                 # external wrenches at a station, components driven by inputs
     name = "push"
     station = "probe_end"
@@ -78,6 +81,7 @@ Descriptions built in Python (the dataclasses below) are not checked: build them
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 import tomllib
@@ -141,7 +145,22 @@ class StationSpec:
 @dataclass(frozen=True)
 class TendonSpec:
     """A tendon at constant section offset (y, z) [m] along ``span`` (X0, X1) [m] of a rod; it ends
-    (is tied) at X1 and is pulled from X0. Tension ``max(sign * u[input], 0)`` [N]."""
+    (is tied) at X1 and is pulled from X0.
+
+    ``drive = "tension"``: its tension is ``max(sign * u[input], 0)`` [N]. ``drive = "displacement"``:
+    its input is a stroke [m], the shortening ``sign * u[input]`` of its free length, which is
+    ``l_ref - sign * u + slack`` with l_ref its length along the straight reference rod (X1 - X0);
+    the tension is then an unknown of the equilibrium: the tendon is taut (its length along the rod
+    equals the free length, tension >= 0) or slack (shorter, no tension). ``slack`` [m] is the free
+    length beyond l_ref at zero stroke (negative: a tendon already pulled at zero stroke).
+    ``tension_range`` [N]: for a displacement-driven tendon, the tensions the solver's Jacobian table
+    spans (a convergence aid only). ``release_slack`` [m]: if given, a stroke of zero (or less)
+    releases the tendon, its motor letting it out to the free length l_ref + release_slack (``inf``:
+    whatever length the shape needs, always slack), as in recordings where every command leaves at
+    least one tendon at zero. ``stiffness`` [N/m]: the tendon's axial stiffness (its transmission's,
+    from the motor on), so that a taut tendon is stretched by tension / stiffness; ``inf`` (the
+    default): inextensible.
+    """
 
     name: str
     rod: str
@@ -149,6 +168,11 @@ class TendonSpec:
     span: tuple
     input: str
     sign: float = 1.0
+    drive: str = "tension"
+    slack: float = 0.0
+    tension_range: tuple = (0.0, 10.0)
+    release_slack: float | None = None
+    stiffness: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -199,6 +223,7 @@ class PlatformDescription:
     zanna_order: int = 4
     initial_guess: str | None = None
     parameters: tuple = field(default=(), compare=False)   # (name, value) as resolved, for reports
+    gravity_direction: tuple = (0.0, 0.0, -1.0)            # unit vector in the world frame
 
     def rod(self, name: str) -> RodSpec:
         """The rod named ``name`` (a KeyError naming the known ones if there is none)."""
@@ -218,6 +243,33 @@ class PlatformDescription:
     def input_names(self) -> tuple:
         """The inputs' names, in the order of u."""
         return tuple(i.name for i in self.inputs)
+
+    @property
+    def displacement_tendons(self) -> tuple:
+        """The tendons driven by displacement (``drive = "displacement"``), in the description's order."""
+        return tuple(t for t in self.tendons if t.drive == "displacement")
+
+    def tension_twin(self) -> "PlatformDescription":
+        """The same platform with each displacement-driven tendon pulled by a tension input of its own,
+        ``<tendon>_tension`` [N] over its ``tension_range``, after the remaining inputs; the stroke
+        inputs are left out. The equilibrium of the displacement-driven platform is an equilibrium of
+        this one at the tensions its solver finds."""
+        disp = self.displacement_tendons
+        strokes = {t.input for t in disp}
+        inputs = [i for i in self.inputs if i.name not in strokes]
+        names = {i.name for i in inputs}
+        tendons = []
+        for t in self.tendons:
+            if t.drive != "displacement":
+                tendons.append(t)
+                continue
+            name = f"{t.name}_tension"
+            if name in names:
+                raise DescriptionError(f"tendons '{t.name}': its tension input {name!r} clashes with an input")
+            names.add(name)
+            inputs.append(InputSpec(name, "N", t.tension_range))
+            tendons.append(TendonSpec(t.name, t.rod, t.offset, t.span, name, 1.0))
+        return dataclasses.replace(self, name=f"{self.name}_tensions", tendons=tuple(tendons), inputs=tuple(inputs))
 
 
 # -- reading -------------------------------------------------------------------------------------
@@ -286,8 +338,13 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
     zanna = r.integer(disc.get("zanna_order", 4), "discretization.zanna_order", least=2)
     if zanna not in (2, 4):
         raise DescriptionError(f"discretization.zanna_order must be 2 or 4, got {zanna}")
-    loads = r.table(raw.get("loads", {}), "loads", {"gravity"})
+    loads = r.table(raw.get("loads", {}), "loads", {"gravity", "direction"})
     gravity = r.number(loads.get("gravity", 9.81), "loads.gravity", low=0.0)
+    g_dir = r.vector(loads.get("direction", [0.0, 0.0, -1.0]), "loads.direction", 3)
+    g_norm = math.sqrt(sum(x * x for x in g_dir))
+    if g_norm == 0.0:
+        raise DescriptionError("loads.direction must not be zero (it is normalised)")
+    g_dir = tuple(float(x) / g_norm for x in g_dir)
 
     inputs = []
     for i, e in enumerate(r.entries(raw, "inputs")):
@@ -371,7 +428,8 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
     tendons = []
     for i, e in enumerate(r.entries(raw, "tendons")):
         where = r.where("tendons", i, e)
-        e = r.table(e, where, {"name", "rod", "offset", "radius", "angle_deg", "span", "input", "sign"})
+        e = r.table(e, where, {"name", "rod", "offset", "radius", "angle_deg", "span", "input", "sign", "drive",
+                               "slack", "tension_range", "release_slack", "stiffness"})
         rod = r.choice(e.get("rod"), f"{where}.rod", rod_names, "rod")
         L = rods[rod_names.index(rod)].section.length
         if "offset" in e:
@@ -394,8 +452,26 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
         sign = r.number(e.get("sign", 1), f"{where}.sign")
         if sign not in (1.0, -1.0):
             raise DescriptionError(f"{where}: sign must be 1 or -1, got {sign}")
+        drive = r.choice(e.get("drive", "tension"), f"{where}.drive", ["tension", "displacement"], "drive")
+        if drive == "tension" and ({"slack", "tension_range", "release_slack", "stiffness"} & set(e)):
+            raise DescriptionError(f"{where}: slack, tension_range, release_slack and stiffness belong to "
+                                   "displacement-driven tendons (drive = 'displacement')")
+        k = r.resolve(e.get("stiffness", math.inf))
+        k = math.inf if k == math.inf else r.number(k, f"{where}.stiffness")
+        if not k > 0:
+            raise DescriptionError(f"{where}.stiffness must be positive (inf: inextensible), got {k}")
+        released = None
+        if "release_slack" in e:
+            v = r.resolve(e["release_slack"])
+            released = math.inf if v == math.inf else r.number(v, f"{where}.release_slack")
+        slack = r.number(e.get("slack", 0.0), f"{where}.slack")
+        t_lo, t_hi = r.vector(e.get("tension_range", [0.0, 10.0]), f"{where}.tension_range", 2)
+        if not (0.0 <= t_lo < t_hi < math.inf):
+            raise DescriptionError(f"{where}: tension_range [{t_lo}, {t_hi}] N must be finite, start at 0 or "
+                                   "above and be increasing")
         tendons.append(TendonSpec(r.text(e.get("name", f"tendon{i + 1}"), f"{where}.name"), rod,
-                                  (0.0, float(offset[0]), float(offset[1])), (x0, min(x1, L)), inp, sign))
+                                  (0.0, float(offset[0]), float(offset[1])), (x0, min(x1, L)), inp, sign,
+                                  drive, float(slack), (float(t_lo), float(t_hi)), released, float(k)))
     r.unique([x.name for x in tendons], "tendons")
 
     point_loads = []
@@ -443,7 +519,7 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
     # Units: what an input drives fixes its unit (a tendon tension or a force in N, a moment in N m).
     need = {}
     for t in tendons:
-        need.setdefault(t.input, []).append(("N", f"tendons '{t.name}'"))
+        need.setdefault(t.input, []).append(("m" if t.drive == "displacement" else "N", f"tendons '{t.name}'"))
     for p in point_loads:
         for c in p.force:
             if c:
@@ -479,7 +555,7 @@ def parse_description(raw: dict, **overrides) -> PlatformDescription:
                                    f"this description lacks {missing}")
     return PlatformDescription(name, tuple(rods), tuple(stations), tuple(tendons), tuple(connections),
                                tuple(point_loads), tuple(inputs), markers, gravity, n_gauss, zanna, guess,
-                               tuple(sorted(params.items())))
+                               tuple(sorted(params.items())), gravity_direction=g_dir)
 
 
 class _Reader:

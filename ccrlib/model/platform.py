@@ -23,7 +23,7 @@ from .description import (
 )
 from .rod import RodSection
 
-__all__ = ["PlatformParameters", "make_platform", "load_platform", "paper_description"]
+__all__ = ["PlatformParameters", "make_platform", "load_platform", "build_model", "paper_description"]
 
 
 @dataclass(frozen=True)
@@ -193,14 +193,16 @@ def make_platform(**overrides):
     return ChainModel(paper_description(params), params)
 
 
-def load_platform(name_or_path, **overrides) -> ChainModel:
+def load_platform(name_or_path, **overrides):
     """The model of a platform description: a shipped one by name (``"paper_ccr"``, the files of
     ``ccrlib/platforms/``) or a path to a TOML file. ``overrides`` replace entries of the file's
     ``[parameters]`` table (an unknown one is a TypeError naming it). An invalid description raises
     :class:`~ccrlib.model.description.DescriptionError` naming the entry.
 
     The shipped ``paper_ccr`` gives the same model as :func:`make_platform` (its parameters are
-    PlatformParameters' names), and its ``params`` is then set too.
+    PlatformParameters' names), and its ``params`` is then set too. A description with
+    displacement-driven tendons gives a :class:`~ccrlib.model.displacement.DisplacementDrivenModel`
+    (:func:`build_model`).
     """
     desc = read_description(name_or_path, **overrides)
     params = None
@@ -209,4 +211,14 @@ def load_platform(name_or_path, **overrides) -> ChainModel:
         params = PlatformParameters(**{k: v for k, v in desc.parameters if k in fields})
         if paper_description(params) != desc:
             params = None            # an edited copy: not the paper's platform any more
-    return ChainModel(desc, params)
+    return build_model(desc, params)
+
+
+def build_model(description, params=None):
+    """The model of a checked description: a :class:`ChainModel`, or for a platform with
+    displacement-driven tendons a :class:`~ccrlib.model.displacement.DisplacementDrivenModel`
+    (strokes in; its ``tension_model`` is the ChainModel of its tension twin)."""
+    if description.displacement_tendons:
+        from .displacement import DisplacementDrivenModel
+        return DisplacementDrivenModel(description, params)
+    return ChainModel(description, params)

@@ -30,7 +30,8 @@ class EquilibriumSolution:
 
     Attributes: q (..., n) coordinates; lam (..., n_c) reaction wrenches; converged (...) bool;
     E_phys_norm, e_norm (...) the residual norms of eq. (18) at q; iterations (...) Newton steps used;
-    u (..., n_u) the inputs.
+    u (..., n_u) the inputs; tensions (..., T_d) [N] of the displacement-driven tendons (models with
+    such tendons, :mod:`ccrlib.solve.displacement`; None otherwise).
     """
 
     q: torch.Tensor
@@ -40,6 +41,7 @@ class EquilibriumSolution:
     e_norm: torch.Tensor
     iterations: torch.Tensor
     u: torch.Tensor | None = None
+    tensions: torch.Tensor | None = None
 
 
 def kkt_jacobian(model, q: torch.Tensor, lam: torch.Tensor, u: torch.Tensor, chunk: int = 512) -> torch.Tensor:
@@ -411,6 +413,9 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
     A sample counts as converged only when both residual norms at the returned q are below tol;
     the norms returned are those at the returned q and lambda.
 
+    A model with displacement-driven tendons (:class:`~ccrlib.model.displacement.DisplacementDrivenModel`)
+    is solved by :func:`ccrlib.solve.displacement.solve_displacement` (strokes in, tensions out).
+
     When u requires grad, the returned q is a differentiable function of u (implicit differentiation
     of the KKT system, :mod:`ccrlib.solve.sensitivity`): ``torch.autograd`` gives d(f(q))/du, and
     markers computed from q are differentiable too. The explicit dq/du is
@@ -418,6 +423,11 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
     """
     from tqdm.auto import tqdm
 
+    from ..model.displacement import DisplacementDrivenModel
+
+    if isinstance(model, DisplacementDrivenModel):     # strokes in: the tensions are unknowns too
+        from .displacement import solve_displacement
+        return solve_displacement(model, u, q0=q0, tol=tol, max_iter=max_iter, progress=progress, warn=warn)
     u = model.check_u(u)
     u_grad = u if (u.requires_grad and torch.is_grad_enabled()) else None
     u = u.detach()
