@@ -71,6 +71,20 @@ class Profile:
     :ivar peer_pinn_epochs: its Adam epochs.
     :ivar inverse_targets: targets of each kind in notebook 07's inverse statics.
     :ivar control_targets, control_steps: targets and control steps of notebook 07's closed loop.
+    :ivar mocap_rows: (train, validation, test) rows kept of the real recording's block split
+        (notebook 09; None: all of them).
+    :ivar mocap_fractions: fractions of the training rows each method is trained on.
+    :ivar mocap_cal_rows, mocap_cal_iter: rows (at most) and Levenberg-Marquardt iterations of each
+        calibration; mocap_grid_rows: rows of its starting grid.
+    :ivar mocap_sim_samples: simulated strokes the networks are pretrained on.
+    :ivar mocap_pretrain_epochs: Adam epochs of that pretraining.
+    :ivar mocap_finetune_stages, mocap_data_stages: (epochs, learning rate) stages of the fine-tuning
+        and of the data-only network's training.
+    :ivar mocap_hidden: hidden widths of the strokes -> tip networks.
+    :ivar mocap_seeds: training seeds per method and fraction.
+    :ivar mocap_coarse_grid: the calibration's starting grid with two values per parameter.
+    :ivar mocap_analysis_rows: rows of the recording (from its start) the path-dependence analysis
+        uses (None: all).
     """
 
     name: str
@@ -111,6 +125,19 @@ class Profile:
     inverse_targets: int
     control_targets: int
     control_steps: int
+    mocap_rows: tuple[int, int, int] | None
+    mocap_fractions: tuple[float, ...]
+    mocap_cal_rows: int
+    mocap_cal_iter: int
+    mocap_grid_rows: int
+    mocap_sim_samples: int
+    mocap_pretrain_epochs: int
+    mocap_finetune_stages: tuple[tuple[int, float], ...]
+    mocap_data_stages: tuple[tuple[int, float], ...]
+    mocap_hidden: tuple[int, ...]
+    mocap_seeds: int
+    mocap_coarse_grid: bool
+    mocap_analysis_rows: int | None
 
 
 _PROFILES: dict[str, Profile] = {
@@ -153,6 +180,19 @@ _PROFILES: dict[str, Profile] = {
         inverse_targets=50,
         control_targets=50,
         control_steps=12,
+        mocap_rows=None,
+        mocap_fractions=(0.01, 0.05, 0.2, 1.0),
+        mocap_cal_rows=150,
+        mocap_cal_iter=12,
+        mocap_grid_rows=48,
+        mocap_sim_samples=4000,
+        mocap_pretrain_epochs=300,
+        mocap_finetune_stages=((100, 1e-3), (50, 1e-4)),
+        mocap_data_stages=((300, 1e-3), (100, 1e-4)),
+        mocap_hidden=(64, 64, 64),
+        mocap_seeds=2,
+        mocap_coarse_grid=False,
+        mocap_analysis_rows=None,
     ),
     "smoke": Profile(
         name="smoke",
@@ -193,6 +233,19 @@ _PROFILES: dict[str, Profile] = {
         inverse_targets=3,
         control_targets=3,
         control_steps=2,
+        mocap_rows=(400, 80, 80),
+        mocap_fractions=(0.1, 1.0),
+        mocap_cal_rows=24,
+        mocap_cal_iter=1,
+        mocap_grid_rows=8,
+        mocap_sim_samples=120,
+        mocap_pretrain_epochs=3,
+        mocap_finetune_stages=((2, 1e-3), (1, 1e-4)),
+        mocap_data_stages=((2, 1e-3), (1, 1e-4)),
+        mocap_hidden=(16, 16),
+        mocap_seeds=1,
+        mocap_coarse_grid=True,
+        mocap_analysis_rows=1500,
     ),
 }
 

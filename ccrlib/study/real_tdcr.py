@@ -105,12 +105,13 @@ FIT = ("length", "pitch_radius", "compliance", "slack1", "slack2", "slack3", "an
        "angle3_offset_deg")
 
 
-def initial_guess(strokes, tip, rows: int = 48, seed: int = 0) -> tuple[dict, list]:
+def initial_guess(strokes, tip, rows: int = 48, seed: int = 0, coarse: bool = False) -> tuple[dict, list]:
     """A start for the calibration by a coarse grid (the least-squares fit is local, and the nominal
     guess may be far off): on ``rows`` of the data, the length, pitch radius and tendon compliance,
     the compliance as multiples {0, 1, 3, 10} of L r^2 / EI (the ratio of the tendon's stretch to
     the rod's bending at a stroke), each scored by the RMSE after the closed-form base pose.
-    Returns the best and the scored grid points [(theta, rmse [m])]."""
+    ``coarse``: two values of each (a quick start for tests). Returns the best and the scored grid
+    points [(theta, rmse [m])]."""
     strokes, tip = torch.as_tensor(strokes, dtype=_F64), torch.as_tensor(tip, dtype=_F64)
     idx = torch.randperm(len(strokes), generator=torch.Generator().manual_seed(seed))[:rows]
     s, p = strokes[idx], tip[idx]
@@ -126,8 +127,10 @@ def initial_guess(strokes, tip, rows: int = 48, seed: int = 0) -> tuple[dict, li
         scored.append((dict(th), e))
         return e
 
+    lengths, radii, multiples = ((0.09, 0.2), (2e-3, 4e-3), (0.0, 3.0)) if coarse else \
+        ((0.06, 0.09, 0.13, 0.2, 0.3), (1e-3, 2e-3, 4e-3, 8e-3), (0.0, 1.0, 3.0, 10.0))
     grid = ({**NOMINAL, "length": L, "pitch_radius": r, "compliance": m * L * r * r / EI}
-            for L in (0.06, 0.09, 0.13, 0.2, 0.3) for r in (1e-3, 2e-3, 4e-3, 8e-3) for m in (0.0, 1.0, 3.0, 10.0))
+            for L in lengths for r in radii for m in multiples)
     best = min(grid, key=score)
     if best["compliance"] == 0.0:          # searched in log space: start just off zero
         best["compliance"] = 0.1 * best["length"] * best["pitch_radius"] ** 2 / EI

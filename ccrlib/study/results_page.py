@@ -48,6 +48,7 @@ NOTEBOOKS: dict[str, str] = {
     "06_response_amplitude": "Beyond the paper: the response amplitude, measured and matched",
     "07_shape_control": "Beyond the paper: derivatives, inverse statics and the reachable set (shape control)",
     "08_peer_tdcr": "Beyond the paper: another group's robot (Rao et al. 2021) against their model",
+    "09_real_tdcr": "Beyond the paper: Sec. V's method on a real TDCR's motion-capture recording",
 }
 
 #: The paper's figures, numbered in the order of the figure environments of its LaTeX

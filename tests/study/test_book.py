@@ -27,7 +27,7 @@ from ccrlib.study import runner as study
 
 TITLE = "Constraint-aware PINNs for a co-manipulative continuum robot"
 CORE_NOTEBOOKS = ("01_gvs_model", "02_dataset", "03_ann_vs_pinn", "04_solver_benchmark", "06_response_amplitude",
-                  "07_shape_control", "08_peer_tdcr")
+                  "07_shape_control", "08_peer_tdcr", "09_real_tdcr")
 
 
 # --------------------------------------------------------------------------------------
