@@ -98,8 +98,10 @@ for d, tau, tip in zip(demo, sol.tensions, nominal.markers(sol.q)[:, 0]):
 # model (`ccrlib.study.real_tdcr.calibrate_tdcr`): the backbone's length, the tendons' pitch radius,
 # the offsets of tendons 2 and 3 from 120° and 240°, each tendon's slack, the tendons' compliance
 # (their stretch per newton, transmission included), and the base pose in the capture frame (in
-# closed form at every step). A coarse grid over length, pitch radius and compliance gives the
-# start (`initial_guess`). The weight is not fitted: for a robot of this size it bends the backbone
+# closed form at every step). A coarse grid over length, pitch radius and compliance, and over the
+# direction in which the tendons are numbered (counter-clockwise or clockwise about the backbone:
+# mirror images, which no base pose turns into each other), gives the start (`initial_guess`).
+# The weight is not fitted: for a robot of this size it bends the backbone
 # by far less than the fit resolves (`gravity_ratio` below); the tracked point's offset beyond the
 # tip is not fitted either, because it trades off against the length. The uncertainties are those
 # of independent residuals; the residuals here are correlated (hysteresis, a model error that
@@ -129,7 +131,8 @@ units = {"length": ("mm", 1e3), "pitch_radius": ("mm", 1e3), "compliance": ("mm/
 cal_table = pd.DataFrame([{"parameter": k, "unit": u, "nominal": f * rt.NOMINAL[k], "start": f * start[k],
                            "fitted": f * calib.values[k], "std": f * calib.std[k]} for k, (u, f) in units.items()])
 write_table(cal_table, "09_calibration", float_format="{:.4g}")
-print(f"weight-to-stiffness ratio w L^3 / EI at the fitted length: {rt.gravity_ratio(calib.values):.4f}")
+print(f"weight-to-stiffness ratio w L^3 / EI at the fitted length: {rt.gravity_ratio(calib.values):.4f}; "
+      f"tendons numbered {'counter-clockwise' if calib.values['handedness'] > 0 else 'clockwise'} about the backbone")
 cal_table
 
 # %%

@@ -38,7 +38,7 @@ _F64 = torch.float64
 #: The nominal guess (the description's parameters) of what the calibration fits: an upright robot.
 NOMINAL = {"length": 0.25, "pitch_radius": 8e-3, "density": 6450.0, "slack1": 0.0, "slack2": 0.0, "slack3": 0.0,
            "tip_offset": 0.0, "gravity_tilt_deg": 0.0, "gravity_azimuth_deg": 0.0, "compliance": 0.0,
-           "angle2_offset_deg": 0.0, "angle3_offset_deg": 0.0}
+           "angle2_offset_deg": 0.0, "angle3_offset_deg": 0.0, "handedness": 1.0}
 #: A typical change of each parameter (the calibration's search units).
 SCALES = {"length": 0.1, "pitch_radius": 0.1, "density": 0.1, "slack1": 1e-4, "slack2": 1e-4, "slack3": 1e-4,
           "tip_offset": 0.005, "gravity_tilt_deg": 5.0, "gravity_azimuth_deg": 10.0, "compliance": 0.1,
@@ -61,16 +61,19 @@ def tdcr_model(theta: dict, **options):
     """The recording's robot at parameters ``theta`` (the names of :data:`NOMINAL`; missing ones take
     the nominal value); ``options``: other parameters of the description (e.g. ``bend_order``).
 
-    Tendon 1 sits at 0 deg, tendons 2 and 3 at 120 and 240 deg plus their offsets: a common rotation
-    of all three is the same as rotating the robot about its axis, which the base pose already does
-    (with gravity's azimuth), so it is not a parameter."""
+    Tendon 1 sits at 0 deg, tendons 2 and 3 at h 120 and h 240 deg plus their offsets, h = +1 if the
+    tendons are numbered counter-clockwise about the backbone (seen from the tip) and -1 if
+    clockwise (``handedness``: the two are mirror images, which no rotation of the base turns into
+    each other). A common rotation of all three is the same as rotating the robot about its axis,
+    which the base pose already does (with gravity's azimuth), so it is not a parameter."""
     unknown = set(theta) - set(NOMINAL)
     if unknown:
         raise ValueError(f"unknown TDCR parameters {sorted(unknown)}; known: {sorted(NOMINAL)}")
     th = {**NOMINAL, **theta}
     gx, gy, gz = gravity_direction(th["gravity_tilt_deg"], th["gravity_azimuth_deg"])
     return load_platform("tdcr_mocap", length=th["length"], pitch_radius=th["pitch_radius"], density=th["density"],
-                         angle2_deg=120.0 + th["angle2_offset_deg"], angle3_deg=240.0 + th["angle3_offset_deg"],
+                         angle2_deg=th["handedness"] * 120.0 + th["angle2_offset_deg"],
+                         angle3_deg=th["handedness"] * 240.0 + th["angle3_offset_deg"],
                          slack1=th["slack1"], slack2=th["slack2"], slack3=th["slack3"], tip_offset=th["tip_offset"],
                          gravity_x=gx, gravity_y=gy, gravity_z=gz,
                          tendon_stiffness=math.inf if th["compliance"] <= 0 else 1.0 / th["compliance"], **options)
@@ -109,7 +112,8 @@ def initial_guess(strokes, tip, rows: int = 48, seed: int = 0, coarse: bool = Fa
     """A start for the calibration by a coarse grid (the least-squares fit is local, and the nominal
     guess may be far off): on ``rows`` of the data, the length, pitch radius and tendon compliance,
     the compliance as multiples {0, 1, 3, 10} of L r^2 / EI (the ratio of the tendon's stretch to
-    the rod's bending at a stroke), each scored by the RMSE after the closed-form base pose.
+    the rod's bending at a stroke), and both numberings of the tendons (``handedness`` +1, -1), each
+    scored by the RMSE after the closed-form base pose.
     ``coarse``: two values of each (a quick start for tests). Returns the best and the scored grid
     points [(theta, rmse [m])]."""
     strokes, tip = torch.as_tensor(strokes, dtype=_F64), torch.as_tensor(tip, dtype=_F64)
@@ -129,8 +133,8 @@ def initial_guess(strokes, tip, rows: int = 48, seed: int = 0, coarse: bool = Fa
 
     lengths, radii, multiples = ((0.09, 0.2), (2e-3, 4e-3), (0.0, 3.0)) if coarse else \
         ((0.06, 0.09, 0.13, 0.2, 0.3), (1e-3, 2e-3, 4e-3, 8e-3), (0.0, 1.0, 3.0, 10.0))
-    grid = ({**NOMINAL, "length": L, "pitch_radius": r, "compliance": m * L * r * r / EI}
-            for L in lengths for r in radii for m in multiples)
+    grid = ({**NOMINAL, "length": L, "pitch_radius": r, "compliance": m * L * r * r / EI, "handedness": h}
+            for h in (1.0, -1.0) for L in lengths for r in radii for m in multiples)
     best = min(grid, key=score)
     if best["compliance"] == 0.0:          # searched in log space: start just off zero
         best["compliance"] = 0.1 * best["length"] * best["pitch_radius"] ** 2 / EI

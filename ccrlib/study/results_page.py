@@ -34,6 +34,7 @@ __all__ = [
     "md_table",
     "provenance",
     "amplitude_verdict",
+    "real_tdcr_reading",
     "results_page",
     "write_results_page",
 ]
@@ -562,6 +563,57 @@ def _amplitude_section(results: Path) -> str:
     return "\n".join(out)
 
 
+REAL_METHODS = ("calibrated model", "pretrained on calibrated model + fine-tuned", "data only",
+                "pretrained on nominal guess + fine-tuned")
+
+
+def real_tdcr_reading(table: pd.DataFrame) -> str:
+    """One reading of notebook 09's table: where pretraining on the calibrated model pays against
+    the data-only network (more than 10 % less test RMSE), where it does not, and the physics model's
+    own error."""
+    pinn, data = REAL_METHODS[1], REAL_METHODS[2]
+
+    def at(method, f):
+        s = table[(table["method"] == method) & (table["train_fraction"] == f)]["rmse_mm"]
+        return float(s.iloc[0]) if len(s) else math.nan
+
+    fractions = sorted(table["train_fraction"].unique())
+    pays = [f for f in fractions if at(pinn, f) < 0.9 * at(data, f)]
+    hurts = [f for f in fractions if at(pinn, f) > 1.1 * at(data, f)]
+    def pct(fs):
+        return ", ".join(f"{100 * f:g} %" for f in fs)
+
+    neutral = [f for f in fractions if f not in pays and f not in hurts]
+    verdicts = [f"pays at {pct(pays)}" if pays else "", f"costs accuracy at {pct(hurts)}" if hurts else "",
+                f"makes no clear difference (within 10 %) at {pct(neutral)}" if neutral else ""]
+    return (f"**Reading.** On the real robot the calibrated model alone has a test RMSE of "
+            f"{_g(at(REAL_METHODS[0], fractions[0]))} mm with the fewest training rows and "
+            f"{_g(at(REAL_METHODS[0], fractions[-1]))} mm with all of them. Pretraining on it, against the "
+            "data-only network of the same size: " + "; ".join(v for v in verdicts if v) + " of the training rows.\n")
+
+
+def _real_tdcr_section(results: Path) -> str:
+    """Notebook 09: the paper's method on a real robot's recording."""
+    path = results / "tables" / "09_real_tdcr.csv"
+    table = _read_csv(path)
+    out = [
+        "## Beyond the paper: a real robot\n",
+        "Sec. V's method on **real measurements**: a public motion-capture recording of a single-segment "
+        "TDCR with three displacement-driven tendons (notebook 09; not the paper's robot, which is not "
+        "public). Test-part tip errors [mm] against the fraction of the training rows each method saw; "
+        "the median over seeds.\n",
+    ]
+    if table is None or len(table) == 0:
+        out.append(_missing("The real-robot comparison", path, "notebook 09 writes it (it may not have run yet)"))
+        return "\n".join(out)
+    rows = [[str(r["method"]), f"{100 * float(r['train_fraction']):g} %", _g(r["rmse_mm"]), _g(r["median_mm"]),
+             _g(r["p95_mm"]), _g(r["max_mm"])] for _, r in table.iterrows()]
+    out.append(_table_block("real-tdcr", "Tip errors on the real TDCR's test part (motion capture)",
+                            md_table(["method", "training rows", "RMSE", "median", "95 %", "max"], rows)))
+    out.append(real_tdcr_reading(table))
+    return "\n".join(out)
+
+
 def _figures_section(results: Path, stage_figures: Path | None) -> str:
     figures = results / "figures"
     out = [
@@ -667,6 +719,7 @@ def results_page(results: Path, stage_figures: Path | None = None) -> str:
         _table3_section(results),
         _table4_section(results),
         _amplitude_section(results),
+        _real_tdcr_section(results),
         _figures_section(results, stage_figures),
     ]
     return "\n".join(parts)

@@ -81,3 +81,21 @@ def test_approach_labels_and_path_dependence(tmp_path):
     res[3] = [1e-3, 0, 0]
     out = path_dependence(rec, res, radius=2)
     assert out["pairs"] == 1 and abs(out["jump_median_mm"] - 1.0) < 1e-12 and out["neighbour_spread_mm"] == 0.0
+
+
+def test_readme_example_of_the_saved_real_data_network():
+    """results/models/mocap_finetuned.pt (notebook 09's full run): strokes [m] in, tip [m] out, near
+    the measured tips of the recording."""
+    import torch
+
+    from ccrlib import paths
+    from helpers import run_readme_example
+
+    if not (paths.ROOT / "results" / "models" / "mocap_finetuned.pt").is_file():
+        pytest.skip("results/models/mocap_finetuned.pt is written by notebook 09's full run")
+    ns = run_readme_example("among those trained on all training rows is")
+    assert ns["tip"].shape == (1, 3)
+    rec = load_mocap()
+    with torch.no_grad():
+        pred = ns["net"].predict(rec.strokes[:500])
+    assert float((pred - rec.tip[:500]).norm(dim=-1).median()) < 0.01        # within a centimetre

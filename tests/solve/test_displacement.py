@@ -138,3 +138,12 @@ def test_clear_errors():
                                      "poisson_ratio": 0.3, "density": 7800.0, "strains": {"bend_y": 0}}],
                            "stations": [], "tendons": [{"name": "t1", "rod": "rod", "radius": R_T, "input": "d1",
                                                         "drive": "position"}]})
+
+
+def test_readme_example_of_a_displacement_driven_robot():
+    from helpers import run_readme_example
+
+    ns = run_readme_example("## A real robot: a TDCR's motion-capture recording")
+    sol = ns["sol"]
+    assert bool(sol.converged.all()) and sol.tensions.shape == (2, 3)
+    assert float(sol.tensions[0, 1]) == 0.0 and float(sol.tensions[0, 0]) > 0     # tendons 2, 3 released

@@ -115,3 +115,15 @@ def test_results_page_shows_the_matched_variant(tmp_path: Path) -> None:
     assert "| largest pair stroke [mm] | — | 0.023 | 0.5 | no paper value |" in page
     assert "1 of the quantities with a paper value move to or towards the paper's (0 within 50 %) and 1 do not: R2" \
         in page
+
+
+def test_real_tdcr_reading_follows_the_table() -> None:
+    """The verdict per fraction: pays (>10 % less RMSE than data only), costs accuracy, or neither."""
+    from ccrlib.study.results_page import REAL_METHODS, real_tdcr_reading
+
+    rmse = {0.01: (12.0, 5.0, 9.0, 8.0), 0.2: (11.0, 2.0, 2.1, 2.5), 1.0: (11.5, 1.5, 1.0, 1.6)}
+    table = pd.DataFrame([{"method": m, "train_fraction": f, "rmse_mm": v}
+                          for f, vals in rmse.items() for m, v in zip(REAL_METHODS, vals)])
+    text = real_tdcr_reading(table)
+    assert "12 mm with the fewest training rows and 11.5 mm with all" in text
+    assert "pays at 1 %" in text and "costs accuracy at 100 %" in text and "within 10 %) at 20 %" in text
