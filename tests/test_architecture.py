@@ -75,9 +75,20 @@ MODEL_ATTRIBUTES = {"params", "name", "rod_names", "tendon_names", "K", "slices"
                     "projector", "projected_equilibrium", "local_coordinates", "batch_shape", "check_lam"}
 
 
+def _names(protocol) -> set[str]:
+    return {n for n in vars(protocol) if not n.startswith("_")} | set(protocol.__annotations__)
+
+
 def _contract_names() -> set[str]:
-    protocol = {n for n in vars(StaticModel) if not n.startswith("_")} | set(StaticModel.__annotations__)
-    return protocol | MODEL_ATTRIBUTES
+    return _names(StaticModel) | MODEL_ATTRIBUTES
+
+
+def test_the_displacement_driven_contract_exists():
+    from ccrlib.model.contract import DisplacementDrivenContract
+
+    model = ccrlib.load_platform("tdcr_mocap")
+    for name in _names(DisplacementDrivenContract):
+        assert hasattr(model, name), name
 
 
 def test_the_documented_attributes_exist():
@@ -93,7 +104,9 @@ def test_the_documented_attributes_exist():
 def test_other_layers_use_only_the_model_contract(path):
     """Every ``model.x`` (also ``nominal.x``, ``fine.x``) outside ccrlib.model is a contract name."""
     tree = ast.parse(path.read_text())
-    allowed = _contract_names() | {"description"}
+    from ccrlib.model.contract import DisplacementDrivenContract
+
+    allowed = _contract_names() | {"description"} | _names(DisplacementDrivenContract)
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
                 and node.value.id in ("model", "nominal", "fine"):

@@ -22,7 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import torch
 
-__all__ = ["StaticModel"]
+__all__ = ["StaticModel", "DisplacementDrivenContract"]
 
 
 @runtime_checkable
@@ -112,3 +112,36 @@ class StaticModel(Protocol):
 
     def traced(self, key: str, fn, *args) -> torch.Tensor:
         """``fn(*args)`` through a cached TorchScript trace (one input at a time, no autograd)."""
+
+
+@runtime_checkable
+class DisplacementDrivenContract(Protocol):
+    """What the solvers use of a platform with displacement-driven tendons
+    (:class:`~ccrlib.model.displacement.DisplacementDrivenModel`), besides its kinematics (those of
+    :class:`StaticModel`, shared with its tension twin).
+
+    Attributes:
+        tension_model: the :class:`StaticModel` of the tension twin; stroke_tendons: (T_d,) names.
+        reference_lengths, slack, compliance: (T_d,) [m], [m], [m/N].
+        twin_tendon_index, twin_tension_input_index: (T_d,) positions among the twin's tendons and inputs.
+    """
+
+    tension_model: Any
+    stroke_tendons: tuple
+    reference_lengths: torch.Tensor
+    slack: torch.Tensor
+    compliance: torch.Tensor
+    twin_tendon_index: torch.Tensor
+    twin_tension_input_index: torch.Tensor
+
+    def strokes(self, u: torch.Tensor) -> torch.Tensor:
+        """The stroke tendons' strokes [m]: (..., n_u) -> (..., T_d)."""
+
+    def free_lengths(self, u: torch.Tensor) -> torch.Tensor:
+        """Their free lengths [m] (+inf: released): (..., n_u) -> (..., T_d)."""
+
+    def stroke_tendon_lengths(self, q: torch.Tensor) -> torch.Tensor:
+        """Their lengths along the deformed rods [m]: (..., n) -> (..., T_d)."""
+
+    def tension_inputs(self, u: torch.Tensor, tensions: torch.Tensor) -> torch.Tensor:
+        """The twin's inputs for u and the stroke tendons' tensions [N]."""

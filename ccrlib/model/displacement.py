@@ -52,7 +52,9 @@ class DisplacementDrivenModel:
         tension_model: the :class:`ChainModel` of its tension twin.
         stroke_tendons: names of the displacement-driven tendons (their tensions are the unknowns,
             in this order in :attr:`EquilibriumSolution.tensions`).
-        reference_lengths: (T_d,) [m] l_ref; ``slack`` (T_d,) [m].
+        reference_lengths: (T_d,) [m] l_ref; ``slack`` (T_d,) [m]; ``compliance`` (T_d,) [m/N] 1 / k.
+        twin_tendon_index: (T_d,) where they are among the twin's tendons; twin_tension_input_index:
+            (T_d,) where their tensions are among the twin's inputs.
 
     The kinematics (``markers``, ``state``, ``frame``, ``tendon_lengths``, ...) are the twin's; asking
     for something that needs the tensions raises an AttributeError saying so.
@@ -80,8 +82,8 @@ class DisplacementDrivenModel:
         self.reference_lengths = torch.tensor([t.span[1] - t.span[0] for t in disp], dtype=_F64)
         self.compliance = torch.tensor([1.0 / t.stiffness for t in disp], dtype=_F64)     # [m/N], 0: inextensible
         # Where each displacement tendon sits in the twin's tendons, and its tension in the twin's inputs.
-        self._twin_tendon = torch.tensor([twin.tendon_names.index(t.name) for t in disp], dtype=torch.long)
-        self._twin_tension_input = torch.tensor([twin.input_names.index(f"{t.name}_tension") for t in disp],
+        self.twin_tendon_index = torch.tensor([twin.tendon_names.index(t.name) for t in disp], dtype=torch.long)
+        self.twin_tension_input_index = torch.tensor([twin.input_names.index(f"{t.name}_tension") for t in disp],
                                                 dtype=torch.long)
         # The other inputs (tension-driven tendons, point loads) pass through unchanged.
         self._pass = [(self.input_names.index(n), twin.input_names.index(n)) for n in twin.input_names
@@ -118,7 +120,7 @@ class DisplacementDrivenModel:
 
     def stroke_tendon_lengths(self, q: torch.Tensor) -> torch.Tensor:
         """l(q) [m] of the displacement-driven tendons along the deformed rods: (..., n) -> (..., T_d)."""
-        return self.tension_model.tendon_lengths(q)[..., self._twin_tendon]
+        return self.tension_model.tendon_lengths(q)[..., self.twin_tendon_index]
 
     def tension_inputs(self, u: torch.Tensor, tensions: torch.Tensor) -> torch.Tensor:
         """The tension twin's inputs for inputs u (..., n_u) and the displacement-driven tendons'
@@ -127,5 +129,5 @@ class DisplacementDrivenModel:
         out = torch.zeros(*batch, self.tension_model.n_u, dtype=_F64)
         for k, j in self._pass:
             out[..., j] = u[..., k]
-        out[..., self._twin_tension_input] = tensions
+        out[..., self.twin_tension_input_index] = tensions
         return out

@@ -43,11 +43,11 @@ def _tendon_rates(model, sol) -> tuple[torch.Tensor, torch.Tensor]:
     twin = model.tension_model
     n = twin.n
     lengths, b = twin.tendon_geometry(sol.q)                                # (B, T), (B, T, n)
-    b = b[..., model._twin_tendon, :]                                       # (B, T_d, n)
+    b = b[..., model.twin_tendon_index, :]                                       # (B, T_d, n)
     J = kkt_jacobian(twin, sol.q, sol.lam, sol.u)                           # (B, N, N)
     rhs = torch.cat([b.transpose(-1, -2), b.new_zeros(len(b), twin.n_c, b.shape[-2])], dim=-2)
     S = torch.linalg.solve(J, rhs)[:, :n]                                   # dq/dtau (B, n, T_d)
-    return lengths[..., model._twin_tendon], -b @ S                         # dl/dq = -b^T
+    return lengths[..., model.twin_tendon_index], -b @ S                         # dl/dq = -b^T
 
 
 def solve_displacement(model, u, q0=None, tol: float = 1e-10, length_tol: float = 1e-11, max_iter: int = 40,
