@@ -117,9 +117,11 @@ def solve_displacement(model, u, q0=None, tol: float = 1e-10, length_tol: float 
         g = l_free - lengths + comp * tau                                     # slack margin [m]
         return torch.minimum(tau, c * g), g, D
 
+    # A warm start: the previous solution as an equilibrium of the twin (at its strokes' twin inputs).
     sol = inner(tau, None if start is None else EquilibriumSolution(
         start.q.reshape(B, -1), start.lam.reshape(B, -1), start.converged.reshape(B), start.E_phys_norm.reshape(B),
-        start.e_norm.reshape(B), start.iterations.reshape(B), start.u.reshape(B, -1) if start.u is not None else None))
+        start.e_norm.reshape(B), start.iterations.reshape(B),
+        None if start.u is None else model.tension_inputs(start.u.reshape(B, -1), tau)))
     F, g, D = phi(tau, sol)
     iters = torch.zeros(B, dtype=torch.long)
     eye = torch.eye(T, dtype=_F64)

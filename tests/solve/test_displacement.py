@@ -94,6 +94,12 @@ def test_tension_and_displacement_driven_solutions_agree():
     for i in range(len(tau)):
         one = solve_equilibrium(model, strokes[i], tol=1e-12)
         torch.testing.assert_close(one.q, sol.q[i], rtol=0, atol=1e-9 * scale)
+    # A warm start from the solution of nearby strokes reaches the same equilibria.
+    near = solve_equilibrium(model, strokes * 0.97, tol=1e-12)
+    warm = solve_equilibrium(model, strokes, q0=near, tol=1e-12)
+    assert bool(warm.converged.all())
+    torch.testing.assert_close(warm.q, sol.q, rtol=0, atol=1e-8 * scale)
+    torch.testing.assert_close(warm.tensions, sol.tensions, rtol=0, atol=1e-7 * float(tau.max()))
 
 
 def test_tendon_force_is_minus_the_length_gradient():
