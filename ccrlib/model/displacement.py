@@ -39,7 +39,7 @@ _KINEMATICS = frozenset({
     "markers", "marker_kinematics", "marker_jacobian", "marker_positions", "kinematic_structure", "state",
     "state_block", "frame", "poses", "closure_error", "constraint_jacobian", "check_q", "tendon_lengths",
     "tendon_geometry", "station_jacobian", "station_index", "elastic_energy", "gravitational_potential",
-    "local_coordinates", "gravity_vector", "stiffness_matrix", "jacobian_at", "check_lam", "batch_shape",
+    "local_coordinates", "gravity_vector", "jacobian_at", "check_lam", "batch_shape",
 })
 
 

@@ -95,9 +95,7 @@ def gravity_ratio(theta: dict) -> float:
     th = {**NOMINAL, **theta}
     desc = read_description("tdcr_mocap", density=th["density"], length=th["length"])
     sec = desc.rods[0].section
-    w = th["density"] * sec.area * desc.gravity
-    EI = sec.youngs_modulus * math.pi * sec.diameter ** 4 / 64
-    return w * th["length"] ** 3 / EI
+    return th["density"] * sec.area * desc.gravity * th["length"] ** 3 / sec.bending_stiffness
 
 
 #: What :func:`calibrate_tdcr` fits by default. Gravity is left out: for a robot of this size the
@@ -144,8 +142,7 @@ def initial_guess(strokes, tip, rows: int = 48, seed: int = 0, coarse: bool = Fa
 def _bending_stiffness() -> float:
     from ..model.description import read_description
 
-    sec = read_description("tdcr_mocap").rods[0].section
-    return sec.youngs_modulus * math.pi * sec.diameter ** 4 / 64
+    return read_description("tdcr_mocap").rods[0].section.bending_stiffness
 
 
 def calibrate_tdcr(strokes, tip, theta0: dict | None = None, fit=None, max_iter: int = 20,
