@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
+from IPython.display import Markdown, display
 
 from ccrlib import arch_guess, load_platform, make_platform, solve_equilibrium
 from ccrlib.study.benchmark import time_call
@@ -242,3 +243,23 @@ t_one = time_call(lambda: model.residual(q0, U_grid[1]), repeats=P.benchmark_rep
 t_batch = time_call(lambda: model.residual(Q_grid, U_grid), repeats=max(3, P.benchmark_repeats // 40), warmup=1)
 print(f"one input:            {t_one}")
 print(f"{len(U_grid)} inputs: {t_batch}  ({t_batch.median / len(U_grid) * 1e6:.1f} us per input)")
+
+# %% [markdown]
+# ## What this chapter shows
+
+# %% tags=["remove-input"]
+in_plane = table.loc[[i for i in table.index if i.startswith(("u1", "u3"))]].to_numpy().max()
+out_of_plane = table.loc[[i for i in table.index if i.startswith(("u2", "u4"))]].to_numpy().max()
+display(Markdown(
+    f"The paper's platform is {model.n} generalised coordinates and {model.n_c} closure equations. "
+    f"With the tendons slack it settles into a symmetric arch in {int(sol0.iterations)} Newton iterations, "
+    f"closed to ‖e‖ = {float(E0[16:].norm()):.1e} and mirror-symmetric to "
+    f"{float((markers0[:4] - mirror).abs().max()):.1e} m. The tendons move it little: a single pair at "
+    f"±5 N shifts a marker by at most {in_plane:.2f} mm in the arms' plane and {out_of_plane:.2f} mm out of it, "
+    f"which is why later chapters report errors relative to this response as well as to q. The paper's "
+    f"16-coordinate basis is a coarse one: against the finest model here its markers are off by up to "
+    f"{paper_row['max position error, all inputs [mm]']:.2f} mm in position and "
+    f"{paper_row['max displacement error [mm]']:.2f} mm in displacement. The study keeps the paper's basis all the "
+    f"same, because what it reproduces is the paper's method on the paper's model. "
+    f"One residual evaluation costs {t_one.median * 1e3:.2f} ms for one input and "
+    f"{t_batch.median / len(U_grid) * 1e6:.0f} µs per input over the {len(U_grid)}-input grid."))

@@ -28,6 +28,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
+from IPython.display import Markdown, display
 
 from ccrlib import make_platform
 from ccrlib.data.datasets import load_or_generate, simulation_config
@@ -133,9 +134,11 @@ for ax, m in zip(axes, ("rel_l2_pct", "mean_E_phys", "mean_e")):
     ax.xaxis.set_minor_formatter(plt.NullFormatter())
     ax.set_xlabel("labelled samples $N_d$")
     ax.set_title(metrics[m], fontsize=10)
-axes[0].legend(fontsize=6.5, ncol=1)
+# One legend below the panels: inside one, it covered the ANN's noise-free curve.
+handles, names = axes[0].get_legend_handles_labels()
 fig.suptitle(f"ANN vs PINN on the evaluation set (mean ± std over {P.sweep_seeds} seeds)", fontsize=10)
-fig.tight_layout()
+fig.tight_layout(rect=(0, 0.15, 1, 1))
+fig.legend(handles, names, loc="lower center", ncol=len(styles), fontsize=7, frameon=False)
 save_figure(fig, "fig3_ann_vs_pinn")
 plt.show()
 
@@ -203,3 +206,43 @@ better = (cell[cell.kind == "pinn+colloc"].set_index("seed")["rel_l2_pct"]
 print(f"N_d = {min(P.sweep_sizes)}, noise {int(100 * max(P.sweep_noise))}%: the collocation PINN has the lower "
       f"relative error in {int(better.sum())} of {len(better)} seeds.")
 by_kind
+
+# %% [markdown]
+# ## What this chapter shows
+
+# %% tags=["remove-input"]
+RED, SD, PAPER = "rel_l2_pct red. mean [%]", "rel_l2_pct red. std [%]", "paper: rel_l2 red. [%]"
+t2 = table2[table2[labels.MODEL] == labels.PINN_MODEL]
+noisy, clean = t2[t2.noise > 0], t2[t2.noise == 0]
+colloc = table2[table2[labels.MODEL] != labels.PINN_MODEL].set_index(["n_data", "noise"])
+near = int((abs(noisy[RED] - noisy[PAPER]) <= 2 * noisy[SD]).sum())
+pays = "pay, as the paper reports" if noisy[RED].min() > 0 else "do not pay in every setting"
+text = [
+    f"With noisy labels the physics terms {pays}: over the {len(noisy)} noisy settings the PINN's relative error "
+    f"is {noisy[RED].min():.0f} to {noisy[RED].max():.0f} % below the ANN's (the paper's single runs: "
+    f"{noisy[PAPER].min():.0f} to {noisy[PAPER].max():.0f} %), and in {near} of them the paper's value lies within two "
+    f"standard deviations over our {P.sweep_seeds} seeds."]
+if len(clean):
+    sign = (" there the seed decides the sign, and one run per setting cannot show a gain."
+            if (clean[SD] >= clean[RED].abs()).any() else "")
+    text.append(
+        f"With noise-free labels the reduction is {clean[RED].min():.0f} to {clean[RED].max():.0f} % with spreads of "
+        f"up to ±{clean[SD].max():.0f} % over seeds, against the paper's {clean[PAPER].min():.0f} to "
+        f"{clean[PAPER].max():.0f} %{':' + sign if sign else '.'}")
+e_red = t2["mean_e red. mean [%]"]
+text.append(
+    (f"The closure error falls in every setting, by {e_red.min():.0f} to {e_red.max():.0f} %: the network learns "
+     f"to close the chain even where it does not predict q better." if e_red.min() > 0 else
+     f"The closure error changes by {-e_red.max():+.0f} to {-e_red.min():+.0f} % across the settings."))
+n_min = min(P.sweep_sizes)
+if (n_min, 0.0) in colloc.index and len(clean):
+    c0 = colloc.loc[(n_min, 0.0)]
+    p0 = clean.set_index("n_data").loc[n_min]
+    c_max = colloc.loc[(max(P.sweep_sizes), 0.0)]
+    where = "helps most where labels are fewest" if c0[RED] > c_max[RED] else "helps"
+    text.append(
+        f"Physics at unlabelled collocation inputs {where}: at N_d = {n_min} without "
+        f"noise it cuts the error by {c0[RED]:.0f} ± {c0[SD]:.0f} % against the ANN, where the labelled-only "
+        f"PINN gives {p0[RED]:.0f} ± {p0[SD]:.0f} %; at N_d = {n_min} and {int(100 * max(P.sweep_noise))} % noise "
+        f"it beats the plain PINN in {int(better.sum())} of {len(better)} seeds.")
+display(Markdown(" ".join(text)))

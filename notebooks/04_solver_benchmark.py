@@ -23,6 +23,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
+from IPython.display import Markdown, display
 
 from ccrlib import make_platform, paths, solve_equilibrium, solve_lm_baseline
 from ccrlib.data.datasets import benchmark_inputs, load_or_generate, simulation_config, split_indices
@@ -270,3 +271,35 @@ print(f"speed-up over the paper's LM solver (ours) of one PINN prediction: plain
       f"{speedups[labels.PINN_TORCH]:,.0f}x, NumPy {speedups[labels.PINN_NUMPY]:,.0f}x"
       + (f", compiled C {speedups[labels.PINN_C]:,.0f}x" if predictor.backend == "c" else "")
       + f"; paper: {paper_t3['Nonlinear solver'] / paper_t3['Direct PINN']:,.0f}x")
+
+# %% [markdown]
+# ## What this chapter shows
+
+# %% tags=["remove-input"]
+t3 = table3.set_index(labels.METHOD)
+paper_row = paper_table("table3").set_index("method")
+ours, lm_row = t3.loc[labels.PINN_TORCH], t3.loc[labels.LM_SOLVER]
+recipe_gain = t3.loc[labels.PINN_PAPER_RECIPE_TORCH, labels.REL_L2_PCT] / ours[labels.REL_L2_PCT]
+fastest, fastest_name = ((labels.PINN_C, "compiled C") if labels.PINN_C in t3.index
+                         else (labels.PINN_NUMPY, "NumPy"))
+display(Markdown(
+    f"The full-data PINN reproduces the paper's trade in kind, not in size. Its relative error on the {k_b} "
+    f"benchmark inputs is {ours[labels.REL_L2_PCT]:.4f} % (the paper's {paper_row.rel_l2_pct['Direct PINN']:.4f} %), "
+    f"{t3.loc[labels.PINN_PAPER_RECIPE_TORCH, labels.REL_L2_PCT]:.4f} % when trained with the paper's recipe"
+    + (f", so our recipe (mini-batches, a decaying learning rate, selection on validation) buys a factor of "
+       f"{recipe_gain:.1f}. " if recipe_gain > 1 else ". ")
+    + f"One prediction as plain PyTorch takes {ours[labels.MEDIAN_TIME_MS] * 1e3:.0f} µs, "
+    f"{ours.speedup_vs_lm:,.0f} times less than our faithful version of the paper's solver "
+    f"({lm_row[labels.MEDIAN_TIME_MS]:.0f} ms); the {fastest_name} forward pass takes "
+    f"{t3.loc[fastest, labels.MEDIAN_TIME_MS] * 1e3:.1f} µs ({t3.loc[fastest, 'speedup_vs_lm']:,.0f} times). The "
+    f"paper's ratio, {paper_row.median_time_ms['Nonlinear solver'] / paper_row.median_time_ms['Direct PINN']:,.0f}, "
+    f"is larger because its solver took {paper_row.median_time_ms['Nonlinear solver'] / 1e3:.0f} s per input. A "
+    f"well-started Newton solver narrows the gap: ours takes "
+    f"{t3.loc['our solver, cold', labels.MEDIAN_TIME_MS]:.1f} ms "
+    f"cold and {t3.loc['our solver, warm', labels.MEDIAN_TIME_MS]:.1f} ms warm, at relative errors of "
+    f"{t3.loc['our solver, cold', labels.REL_L2_PCT]:.0e} and {t3.loc['our solver, warm', labels.REL_L2_PCT]:.0e} %, "
+    f"and the hybrid (the network's guess refined by that solver) reaches the solver's accuracy at "
+    f"{t3.loc['hybrid: PINN + our solver (batch, per input)', labels.MEDIAN_TIME_MS]:.2f} ms per input in a batch. "
+    f"The network is the tool where thousands of shapes per second matter "
+    f"({len(U_grid) / t_batch.median:,.0f} predictions per second in a batch of {len(U_grid)}); "
+    f"the hybrid, where the answer must be an equilibrium."))

@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
+from IPython.display import Markdown, display
 
 from ccrlib import equilibrium_sensitivity, make_platform, paths, solve_equilibrium, solve_inputs
 from ccrlib.data.datasets import load_or_generate, simulation_config, split_indices
@@ -273,14 +274,40 @@ print(f"noise floor of a measured error: {floor_mm:.4f} mm; 'median_step_ms' is 
 control
 
 # %% [markdown]
-# **Which controller a lab should use** (the full run, on the synthetic proxy). Every closed loop
-# brings the measured error to the noise floor in one step; what differs is the true error left and
-# the cost. The exact nominal model's Jacobian leaves the least (0.019 mm) but costs a model solve and
-# its derivatives per step (20-25 ms per target); the simulation network's Jacobian comes within a
-# micrometre of it (0.020 mm) at 0.09 ms. The fine-tuned network is the best open loop (0.042 mm
-# against 0.198 mm for the simulation network) but the worse Jacobian in closed loop (0.033 mm):
-# fine-tuning on noisy measurements fits the plant's values better than its slopes. A lab should
-# close the loop with the simulation network's Jacobian: it is as accurate as the exact model in
-# closed loop at a network's cost per step, and needs no solver at run time (every closed loop here
-# starts from the simulation network's open-loop command). In closed loop the Jacobian only has to
-# point the right way; the measurements, not the model, set the final error.
+# ## What this chapter shows
+
+# %% tags=["remove-input"]
+c = control.set_index("controller")
+inv = inverse.set_index(["method", "targets"])
+sim, fine, exact = (c.loc[f"closed loop, {k}"] for k in ("simulation network", "fine-tuned network",
+                                                           "exact nominal model"))
+open_sim, open_fine = c.loc["open loop, simulation network"], c.loc["open loop, fine-tuned network"]
+closed = control[control.controller.str.startswith("closed loop")]
+floor_text = (f"every closed loop brings the measured error to the noise floor ({floor_mm:.3f} mm) within "
+              f"{int(closed.steps_to_floor.max())} step(s)" if closed.steps_to_floor.notna().all() else
+              f"{int(closed.steps_to_floor.notna().sum())} of {len(closed)} closed loops bring the measured error "
+              f"to the noise floor ({floor_mm:.3f} mm)")
+jac_verdict = ("as accurate as the exact model's" if sim.final_rmse_mm <= 1.2 * exact.final_rmse_mm
+               else "less accurate than the exact model's")
+display(Markdown(
+    f"The equilibrium's derivatives by implicit differentiation agree with central differences of full solves to "
+    f"{rel.max():.0e} (relative). For inverse statics the network alone lands within "
+    f"{inv.loc[('network only', 'reachable'), 'median_error_mm'] * 1e3:.1f} µm (median) of reachable targets in "
+    f"{inv.loc[('network only', 'reachable'), 'median_time_ms']:.1f} ms; refined by the exact model it reaches the "
+    f"exact inverse's {inv.loc[('network + exact', 'reachable'), 'median_error_mm'] * 1e3:.3f} µm at "
+    f"{inv.loc[('network + exact', 'reachable'), 'median_time_ms']:.0f} ms, against "
+    f"{inv.loc[('exact', 'reachable'), 'median_time_ms']:.0f} ms for the exact inverse alone. "
+    f"On the synthetic hardware proxy {floor_text}; what differs is the true error left and the cost per step. "
+    f"The exact nominal model's Jacobian leaves {exact.final_rmse_mm:.3f} mm at "
+    f"{exact.median_step_ms:.0f} ms per target and step; the simulation network's leaves {sim.final_rmse_mm:.3f} mm, "
+    f"{jac_verdict}, at {sim.median_step_ms:.2f} ms. "
+    + (f"The fine-tuned network is the better open loop ({open_fine.final_rmse_mm:.3f} mm against "
+       f"{open_sim.final_rmse_mm:.3f} mm) but leaves {fine.final_rmse_mm:.3f} mm in closed loop: fitted to noisy "
+       f"measurements, it matches the plant's values better than its slopes, and in closed loop only the slopes "
+       f"matter, because the measurements set the final error. "
+       if open_fine.final_rmse_mm < open_sim.final_rmse_mm and fine.final_rmse_mm > sim.final_rmse_mm else
+       f"The fine-tuned network leaves {open_fine.final_rmse_mm:.3f} mm in open loop and {fine.final_rmse_mm:.3f} mm "
+       f"in closed loop. ")
+    + ("A lab closing the loop on this platform is served by the simulation network's Jacobian: no solver at run "
+       "time, and a network's cost per step." if sim.final_rmse_mm <= 1.2 * exact.final_rmse_mm else
+       "Where a few milliseconds per step are affordable, the exact model's Jacobian leaves the least error.")))

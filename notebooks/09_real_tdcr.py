@@ -21,12 +21,15 @@
 profile = None  # "full" or "smoke"; None -> $CCR_PROFILE, else "full"
 
 # %%
+import itertools
 import time
 
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
+from IPython.display import Markdown, display
+from tqdm.auto import tqdm
 
 from ccrlib import paths, solve_equilibrium
 from ccrlib.data.mocap import approach, block_split, load_mocap, path_dependence
@@ -183,40 +186,41 @@ def pretrained_on(res, seed):
 rows_all = []
 nets = {}
 timings = {}
-for frac in P.mocap_fractions:
-    for seed in range(P.mocap_seeds):
-        n = max(int(round(frac * len(train))), 8)
-        sub = train.subset(np.random.default_rng(1000 + seed).choice(len(train), n, replace=False))
-        t0 = time.perf_counter()
-        res, _ = calibrate(sub, seed)
-        nom = tc.nominal_fit(calibration_rows(sub, P.mocap_cal_rows, seed).strokes,
-                             calibration_rows(sub, P.mocap_cal_rows, seed).tip)
-        timings.setdefault("calibration", []).append(time.perf_counter() - t0)
-        err, _ = model_errors(res, test)
-        rows_all.append({labels.METHOD: labels.CALIBRATED_MODEL, labels.TRAIN_FRACTION: frac, "seed": seed,
-                         "train_rows": n, **err})
-        candidates = {}
-        t0 = time.perf_counter()
-        pre = pretrained_on(res, seed)
-        candidates[labels.PRETRAINED_FINE_TUNED] = rt.fine_tune_network(
-            pre, sub.strokes, sub.tip, stages=P.mocap_finetune_stages, seed=seed, validation=(val.strokes, val.tip))[0]
-        pre_nom = pretrained_on(nom, seed)
-        candidates[labels.NOMINAL_FINE_TUNED] = rt.fine_tune_network(
-            pre_nom, sub.strokes, sub.tip, stages=P.mocap_finetune_stages, seed=seed,
-            validation=(val.strokes, val.tip))[0]
-        fresh = rt.tip_network(sub.strokes, sub.tip, hidden=P.mocap_hidden, seed=seed)
-        candidates[labels.DATA_ONLY] = rt.fine_tune_network(fresh, sub.strokes, sub.tip, stages=P.mocap_data_stages,
-                                                            seed=seed, validation=(val.strokes, val.tip))[0]
-        timings.setdefault("networks", []).append(time.perf_counter() - t0)
-        for method, net in candidates.items():
-            with torch.no_grad():
-                err = rt.tip_errors(net.physical(test.strokes), test.tip)
-                val_rmse = rt.tip_errors(net.physical(val.strokes), val.tip)["rmse_mm"]
-            rows_all.append({labels.METHOD: method, labels.TRAIN_FRACTION: frac, "seed": seed, "train_rows": n,
-                             **err})
-            nets[(method, frac, seed)] = (net, val_rmse)
-        print(f"fraction {frac:5.2f}, seed {seed}: " + ", ".join(
-            f"{r[labels.METHOD]} {r['rmse_mm']:.2f}" for r in rows_all[-4:]) + " mm RMSE", flush=True)
+for frac, seed in tqdm(list(itertools.product(P.mocap_fractions, range(P.mocap_seeds))),
+                        desc="fractions x seeds"):
+    n = max(int(round(frac * len(train))), 8)
+    sub = train.subset(np.random.default_rng(1000 + seed).choice(len(train), n, replace=False))
+    t0 = time.perf_counter()
+    res, _ = calibrate(sub, seed)
+    nom = tc.nominal_fit(calibration_rows(sub, P.mocap_cal_rows, seed).strokes,
+                         calibration_rows(sub, P.mocap_cal_rows, seed).tip)
+    timings.setdefault("calibration", []).append(time.perf_counter() - t0)
+    err, _ = model_errors(res, test)
+    rows_all.append({labels.METHOD: labels.CALIBRATED_MODEL, labels.TRAIN_FRACTION: frac, "seed": seed,
+                     "train_rows": n, **err})
+    candidates = {}
+    t0 = time.perf_counter()
+    pre = pretrained_on(res, seed)
+    candidates[labels.PRETRAINED_FINE_TUNED] = rt.fine_tune_network(
+        pre, sub.strokes, sub.tip, stages=P.mocap_finetune_stages, seed=seed, validation=(val.strokes, val.tip))[0]
+    pre_nom = pretrained_on(nom, seed)
+    candidates[labels.NOMINAL_FINE_TUNED] = rt.fine_tune_network(
+        pre_nom, sub.strokes, sub.tip, stages=P.mocap_finetune_stages, seed=seed,
+        validation=(val.strokes, val.tip))[0]
+    fresh = rt.tip_network(sub.strokes, sub.tip, hidden=P.mocap_hidden, seed=seed)
+    candidates[labels.DATA_ONLY] = rt.fine_tune_network(fresh, sub.strokes, sub.tip, stages=P.mocap_data_stages,
+                                                        seed=seed, validation=(val.strokes, val.tip))[0]
+    timings.setdefault("networks", []).append(time.perf_counter() - t0)
+    for method, net in candidates.items():
+        with torch.no_grad():
+            err = rt.tip_errors(net.physical(test.strokes), test.tip)
+            val_rmse = rt.tip_errors(net.physical(val.strokes), val.tip)["rmse_mm"]
+        rows_all.append({labels.METHOD: method, labels.TRAIN_FRACTION: frac, "seed": seed, "train_rows": n,
+                         **err})
+        nets[(method, frac, seed)] = (net, val_rmse)
+    print(f"fraction {frac:5.2f}, seed {seed}: " + ", ".join(
+        f"{r[labels.METHOD]} {r['rmse_mm']:.2f}" for r in rows_all[-4:]) + " mm RMSE", flush=True)
+
 
 per_seed = pd.DataFrame(rows_all)
 table = (per_seed.groupby([labels.METHOD, labels.TRAIN_FRACTION], sort=False)
@@ -325,25 +329,50 @@ print(f"notebook time {time.perf_counter() - t_start:.0f} s; calibration {np.sum
 # %% [markdown]
 # ## What the real data shows
 #
-# The cell below reads the verdicts off the tables of this run (the full run's are in
+# The verdicts below are read off the tables of this run (the full run's are in
 # `results/tables/09_*.csv`), so that the text cannot drift from the numbers.
 
-# %%
+# %% tags=["remove-input"]
 def rmse(method, frac):
     return float(table[(table[labels.METHOD] == method) & (table[labels.TRAIN_FRACTION] == frac)].rmse_mm.iloc[0])
+
+
+def verdict(a, b):
+    return "pays" if a < 0.9 * b else ("costs" if a > 1.1 * b else "makes no clear difference")
 
 
 lo_f, hi_f = min(P.mocap_fractions), max(P.mocap_fractions)
 pinn, data, nomi, model = (labels.PRETRAINED_FINE_TUNED, labels.DATA_ONLY, labels.NOMINAL_FINE_TUNED,
                            labels.CALIBRATED_MODEL)
-print(f"calibrated model alone: {rmse(model, lo_f):.2f} mm at {100 * lo_f:g} % of the rows, {rmse(model, hi_f):.2f} mm "
-      f"at {100 * hi_f:g} %: the physics model's own error, which more rows barely change.")
-for f in P.mocap_fractions:
-    a, b, c = rmse(pinn, f), rmse(data, f), rmse(nomi, f)
-    verdict = "pays" if a < 0.9 * b else ("does not pay" if a > 1.1 * b else "makes no clear difference")
-    print(f"{100 * f:5g} % of the rows: pretrained on the calibrated model {a:.2f} mm, data only {b:.2f} mm, "
-          f"pretrained on the nominal guess {c:.2f} mm -> pretraining on the calibrated model {verdict}")
+rows_md = "\n".join(
+    f"| {100 * f:g} % | {rmse(pinn, f):.2f} | {rmse(data, f):.2f} | {rmse(nomi, f):.2f} | "
+    f"{verdict(rmse(pinn, f), rmse(data, f))} |" for f in P.mocap_fractions)
 jump = hyst.iloc[-1]
-print(f"path dependence (best network, held-out rows): rows reached by a release jump {jump.jump_median_mm:.2f} mm "
-      f"(median; 95 %: {jump.jump_p95_mm:.2f} mm) away from their pulled neighbours, which scatter by "
-      f"{jump.neighbour_spread_mm:.2f} mm about their mean; its overall RMSE is {jump.rmse_mm:.2f} mm.")
+nominal_worse = sum(rmse(nomi, f) > rmse(pinn, f) for f in P.mocap_fractions)
+measured = (f"rows reached by a release jump lie {jump.jump_median_mm:.2f} mm (median; 95 %: "
+            f"{jump.jump_p95_mm:.2f} mm) from their pulled neighbours, whose own scatter about their mean is "
+            f"{jump.neighbour_spread_mm:.2f} mm; ")
+if not np.isfinite(jump.jump_median_mm):
+    hysteresis = "this run has too few rows reached by a release jump to measure it."
+elif jump.jump_median_mm > 1.5 * jump.neighbour_spread_mm:
+    hysteresis = measured + "in the median the jump exceeds that scatter: hysteresis, which no static map represents."
+elif jump.jump_p95_mm > 3 * jump.neighbour_spread_mm:
+    hysteresis = measured + ("in the median the jump is within that scatter, and only the tail shows hysteresis "
+                             "that a static map of the strokes cannot represent.")
+else:
+    hysteresis = measured + "the jump is within that scatter: no hysteresis shows at this resolution."
+display(Markdown(
+    f"The calibrated Cosserat model alone is {rmse(model, lo_f):.2f} mm RMSE on the unseen blocks when calibrated "
+    f"on {100 * lo_f:g} % of the training rows and {rmse(model, hi_f):.2f} mm on {100 * hi_f:g} %"
+    + (": more rows barely move it, so this is the physics model's own error, not a lack of data. "
+       if abs(rmse(model, lo_f) - rmse(model, hi_f)) < 0.15 * rmse(model, hi_f) else ". ")
+    + (f"A network trained on all the rows alone reaches {rmse(data, hi_f):.2f} mm. "
+       if rmse(data, hi_f) < rmse(model, hi_f) else "")
+    + f"Test RMSE [mm], median over {P.mocap_seeds} seeds:\n\n"
+    f"| training rows | pretrained on the calibrated model, fine-tuned | data only | pretrained on the nominal "
+    f"guess, fine-tuned | pretraining on the calibrated model |\n|---|---:|---:|---:|---|\n{rows_md}\n\n"
+    f"Pretraining on the calibrated model {verdict(rmse(pinn, lo_f), rmse(data, lo_f))} with the fewest rows and "
+    f"{verdict(rmse(pinn, hi_f), rmse(data, hi_f))} with all of them. Pretraining on the uncalibrated guess does "
+    f"worse than on the calibrated model at {nominal_worse} of {len(P.mocap_fractions)} fractions. "
+    f"Path dependence: {hysteresis}"))
+
