@@ -26,5 +26,8 @@ sphinx:
     # require.js and the widget manager from a CDN. ccrlib.study.book drops them from the staged
     # notebooks; should any widget remain, show its text form and load no widget JavaScript.
     nb_ipywidgets_js: {}
+    # The chapters' conclusions are Markdown that the notebooks generate from their run; parse it as
+    # MyST (tables included), not as plain CommonMark, myst-nb's default for outputs.
+    nb_render_markdown_format: myst
     nb_mime_priority_overrides:
       - [html, application/vnd.jupyter.widget-view+json, null]

@@ -1,5 +1,5 @@
 """Platform descriptions (``ccrlib.model.description``, ``load_platform``) and the chain model built from
-any of them: the paper's platform from its shipped TOML, the numbers of the pre-redesign code, open
+any of them: the paper's platform from its shipped TOML, the numbers of the earlier hard-wired model, open
 chains against closed forms (a tendon-bent arc, a tip moment, a small-load cantilever), a rod carried
 by another rod's station, point wrenches as inputs, and descriptions that are refused with an error
 naming the entry.
@@ -7,7 +7,7 @@ naming the entry.
 References: Euler-Bernoulli closed forms (kappa = T r / EI under a tendon tension T at offset r along
 the whole rod; kappa = M / EI under a tip moment; tip deflection F L^3 / 3EI and w L^4 / 8EI under a
 small tip force and a small distributed weight), finite differences of frames, and values saved from
-the code before the redesign (``data/pre_redesign_5699fbb.npz``, written by that revision's
+the hard-wired model that descriptions replaced (``data/hard_wired_model_5699fbb.npz``, written by that revision's
 ``make_platform`` and ``solve_equilibrium`` at fixed random q, u, lambda).
 """
 
@@ -99,10 +99,10 @@ def test_shipped_parameters_are_make_platform_keywords(overrides):
 
 
 @pytest.mark.parametrize("variant", ["default", "rich"])
-def test_the_numbers_of_the_code_before_the_redesign(variant):
+def test_the_numbers_of_the_hard_wired_model(variant):
     """make_platform() gives the residuals, KKT residuals, markers and equilibria of the flat,
     hard-wired model it replaced (git 5699fbb), within 1e-12 of their magnitude."""
-    ref = np.load(DATA / "pre_redesign_5699fbb.npz")
+    ref = np.load(DATA / "hard_wired_model_5699fbb.npz")
     model = make_platform() if variant == "default" else make_platform(arm_order=2, object_order=1, torsion=True)
     q, u, lam = (torch.from_numpy(ref[f"{variant}/{k}"]) for k in ("q", "u", "lam"))
     for name, now in (("residual", model.residual(q, u)), ("kkt", model.kkt_residual(q, lam, u)),

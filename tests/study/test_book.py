@@ -54,6 +54,31 @@ def test_toc_lists_only_present_notebooks(tmp_path: Path) -> None:
     assert "05_experimental_transfer" not in text
 
 
+def test_repository_url_from_the_environment_or_the_origin_remote(monkeypatch: pytest.MonkeyPatch) -> None:
+    for given, expected in (("https://github.com/someone/ccr-study.git", "https://github.com/someone/ccr-study"),
+                            ("git@github.com:someone/ccr-study.git", "https://github.com/someone/ccr-study"),
+                            ("ssh://git@gitlab.example.org/group/ccr", "https://gitlab.example.org/group/ccr"),
+                            ("/home/someone/ccr", None), ("file:///srv/ccr.git", None)):
+        monkeypatch.setenv("CCR_REPOSITORY_URL", given)
+        assert book.repository_url() == expected, given
+
+
+def test_staged_config_links_the_repository(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    res = tmp_path / "res"
+    (res / "notebooks").mkdir(parents=True)
+    shutil.copy2(Path(__file__).parents[2] / "notebooks" / "01_gvs_model.ipynb", res / "notebooks")
+    monkeypatch.setenv("CCR_REPOSITORY_URL", "https://github.com/someone/ccr-study")
+    config = (book.stage(res, tmp_path / "src") / "_config.yml").read_text(encoding="utf-8")
+    import yaml
+
+    parsed = yaml.safe_load(config)
+    assert parsed["repository"]["url"] == "https://github.com/someone/ccr-study"
+    assert parsed["html"]["use_repository_button"] is True
+    assert parsed["title"] == TITLE
+    monkeypatch.setenv("CCR_REPOSITORY_URL", "not a url")
+    assert "repository" not in yaml.safe_load((book.stage(res, tmp_path / "src") / "_config.yml").read_text())
+
+
 def test_stage_refuses_results_without_notebooks(tmp_path: Path) -> None:
     with pytest.raises(book.BookError, match="no executed notebooks"):
         book.stage(tmp_path / "empty", tmp_path / "src")

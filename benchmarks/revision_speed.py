@@ -1,11 +1,11 @@
-"""Speed of the redesign, old against new in one run: grid solve, cold and warm solve, PINN prediction, training step.
+"""Speed of two code revisions, old against new in one run: grid, cold and warm solve, PINN prediction, training step.
 
 Run from the repository root (the full run takes several minutes: the 11^4 grid dominates)::
 
-    .venv/bin/python benchmarks/redesign_speed.py [--quick] [--repeats 5] [--threads 1] [--csv PATH]
-    .venv/bin/python benchmarks/redesign_speed.py --old 5699fbb --new .      # the defaults
+    .venv/bin/python benchmarks/revision_speed.py [--quick] [--repeats 5] [--threads 1] [--csv PATH]
+    .venv/bin/python benchmarks/revision_speed.py --old 5699fbb --new .      # the defaults
 
-OLD is the git revision ``--old`` (default 5699fbb, the last commit before the redesign), extracted
+OLD is the git revision ``--old`` (default 5699fbb, the hard-wired model before the package layout), extracted
 with ``git archive`` (``ccrlib/`` and ``results/models/``) into a temporary directory that is removed
 afterwards. NEW is the tree ``--new`` (default: this working tree, committed or not). Each
 repetition runs one fresh process per side, ``sys.executable`` with ``PYTHONPATH`` and the working
@@ -13,7 +13,7 @@ directory set to that side's tree (the process checks that ``ccrlib`` comes from
 ``OMP_NUM_THREADS`` and torch's threads fixed to ``--threads``. The processes alternate old, new,
 old, new, ... over ``--repeats`` repetitions, so load from other work on the machine affects both
 alike. Only the public API (``from ccrlib import make_platform, solve_equilibrium, load_model``) and
-the training losses (``ccrlib.learn.training``, before the redesign ``ccrlib.training``) are used.
+the training losses (``ccrlib.learn.training``, before the package layout ``ccrlib.training``) are used.
 In each process, in this order (times from ``time.perf_counter``):
 
 * import (info): ``import ccrlib`` with torch already imported; make_platform (info): ``make_platform()``;
@@ -31,7 +31,7 @@ In each process, in this order (times from ``time.perf_counter``):
   steps after 3 warm-up steps.
 
 The table gives the median over repetitions of each side and new/old; a gated measurement (not
-the info rows) whose ratio exceeds 1.10 is flagged SLOWER (the redesign's limit: none may get more
+the info rows) whose ratio exceeds 1.10 is flagged SLOWER (the limit a change must keep: none may get more
 than 10 % slower). A check line compares the results of the two sides (solution at u1, prediction,
 grid convergence, training loss) to show that both did the same work.
 """
@@ -89,7 +89,7 @@ def training_step_time(model, pinn) -> tuple[float, float]:
     # Decided by the tree's files, not by trying the import: an editable install of the other tree
     # in the same venv would otherwise answer for ccrlib.learn.
     if (Path(ccrlib.__file__).parent / "learn").is_dir():
-        from ccrlib.learn import networks, training  # the redesigned layout
+        from ccrlib.learn import networks, training  # the package layout
     else:
         from ccrlib import networks, training  # the flat layout before it
 
@@ -209,7 +209,7 @@ def max_diff(a: list, b: list) -> float:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--old", default="5699fbb", help="git revision of the old code (default: before the redesign)")
+    ap.add_argument("--old", default="5699fbb", help="git revision of the old code (default 5699fbb)")
     ap.add_argument("--new", type=Path, default=ROOT, help="tree of the new code (default: this working tree)")
     ap.add_argument("--repeats", type=int, default=5, help="processes per side, old and new alternating")
     ap.add_argument("--threads", type=int, default=1, help="torch / OpenMP threads of each process")
@@ -225,7 +225,7 @@ def main(argv=None) -> None:
     new_tree = args.new.resolve()
     old_rev = git("rev-parse", "--short", f"{args.old}^{{commit}}")
 
-    with tempfile.TemporaryDirectory(prefix="redesign_speed_old_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="revision_speed_old_") as tmp:
         old_tree = Path(tmp)
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", old_rev, "ccrlib", str(MODEL.parent)],
                                  check=True, capture_output=True).stdout
