@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
+from IPython.display import Markdown, display
 
 from ccrlib import make_platform, solve_equilibrium, solve_lm_baseline
 from ccrlib.data.datasets import benchmark_inputs, experimental_config, load_or_generate, simulation_config
@@ -196,3 +197,24 @@ summary
 
 # %%
 timing
+
+# %% [markdown]
+# ## What this chapter shows
+
+# %% tags=["remove-input"]
+s0 = summary.iloc[0]
+lm_median = s0["paper's LM median [ms]"]
+worst = max(max(float(ds.E_phys_norm.max()), float(ds.e_norm.max())) for ds in datasets.values())
+display(Markdown(
+    " ".join(f"The {label} dataset has {len(ds)} inputs, {int(ds.accepted.sum())} of them accepted "
+             f"(largest ‖E_phys‖ {float(ds.E_phys_norm.max()):.1e}, largest ‖e‖ {float(ds.e_norm.max()):.1e}, "
+             f"{float(ds.iterations.mean()):.1f} Newton iterations on average)." for label, ds in datasets.items())
+    + (f" The largest residual norm of any sample, {worst:.1e}, is {np.log10(1e-5 / worst):.0f} orders of magnitude "
+       f"below the paper's acceptance threshold of 1e-5. "
+       if worst < 1e-5 else f" The filter rejects {int(acceptance['rejected'].sum())} samples in all. ")
+    + f"On the {int(s0['inputs'])} benchmark inputs our solver takes {s0['warm median [ms]']:.1f} ms warm and "
+      f"{s0['cold median [ms]']:.1f} ms cold (medians), the paper's Levenberg–Marquardt solver with finite "
+      f"differences, as we re-implemented it, {lm_median:.0f} ms: "
+      f"{s0['LM / warm']:.0f} and {s0['LM / cold']:.0f} times slower, "
+      + ("and every solve of either was accepted." if bool(s0["all accepted"]) else
+         "and not every solve of either was accepted (the table says which).")))

@@ -27,6 +27,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
+from IPython.display import Markdown, display
 
 from ccrlib import make_platform, solve_equilibrium
 from ccrlib.data.datasets import benchmark_inputs, split_indices
@@ -42,6 +43,7 @@ from ccrlib.studies.amplitude.variants import PlatformVariant
 from ccrlib.study import labels
 from ccrlib.study.plots import save_figure
 from ccrlib.study.profiles import get_profile
+from ccrlib.study.results_page import amplitude_verdict
 from ccrlib.study.tables import write_table
 
 P = get_profile(profile)
@@ -358,24 +360,31 @@ print(f"matched = {matched.label}; Sec. V rows: SYNTHETIC hardware proxy")
 table
 
 # %% [markdown]
-# **Reading** (the full run; the table above has every number). The matched variant, r_t = 8.5 mm
-# (4.72 times the paper's 1.8 mm), has the paper's marker spread (2.625 mm against 2.626 mm) and uses
-# 23 to 25 servo counts per pair on the experimental grid instead of one to three. On it:
+# ## What this chapter shows
 #
-# * **λ_con moves to the paper's** (2180 against 2392) and λ_phys falls 23-fold, to 7 times the
-#   paper's (20 280 against 2900): notebook 03's gap in the weights is mostly the response; what is
-#   left is in λ_phys alone (the ratio of the two weights, above).
-# * **The PINN's error under 50 % label noise (Fig. 3) moves to the paper's**: 1.71 % and 0.83 % at
-#   N_d = 28 and 140 against the paper's 2.38 % and 1.04 % (0.37 % and 0.16 % on the nominal
-#   platform). The noise is a fraction of the labels' spread, so a larger response carries more noise
-#   into q; the relative error follows the response.
-# * **Table II's reductions do not move** (40, 51 and 64 % against 40, 52 and 67 % nominal, the
-#   paper's 45, 62 and 68 %): they were the paper's already, and they are ratios of two errors that
-#   scale together.
-# * **The full-data PINN's error (Table III) moves part of the way**: 0.041 % against 0.0088 %
-#   nominal and the paper's 0.160 %; the rest is the training recipe (notebook 04).
-# * **Sec. V moves part of the way, on the synthetic proxy**: the pretraining RMSE grows 4.9-fold to
-#   0.026 mm (the paper's 0.164 mm) at an R² that stays 1.0000 (the paper's 0.9987); before
-#   fine-tuning 1.14 mm (the paper's 2.66 mm), after 0.13 mm (0.50 mm). What remains is the proxy:
-#   its mismatches are ours, and its tendon compliance matters less at the matched strokes. The
-#   servo's quantisation changes the matched Sec. V results by 1 % or less (the last column).
+# Why quantities move as they do: the gradient-norm weights fall as the inverse square of the
+# response, because the physics terms' gradients grow with how far the tendons move the platform;
+# the label noise is a fraction of the labels' spread, so a larger response carries more noise into
+# q, and the noisy relative errors follow it; Table II's reductions are ratios of two errors that
+# scale together. Below, each quantity with a paper value, sorted by what the matched variant does
+# to it ("matches" is within the results page's tolerance of the paper's value).
+
+# %% tags=["remove-input"]
+groups = {}
+for _, r in table.iterrows():
+    verdict = amplitude_verdict(float(r[labels.PAPER]), float(r[labels.NOMINAL]), float(r[labels.MATCHED]))
+    if verdict != "no paper value" and r[labels.QUANTITY] != labels.TENDON_OFFSET_ROW:   # r_t is the knob
+        groups.setdefault(verdict, []).append(
+            f"- {r[labels.QUANTITY]}: {r[labels.MATCHED]:.4g} matched, {r[labels.NOMINAL]:.4g} nominal, "
+            f"the paper's {r[labels.PAPER]:.4g}")
+r_nominal = 1e3 * make_platform().params.tendon_offset
+display(Markdown(
+    f"The matched variant, r_t = {1e3 * matched.value:.2f} mm ({1e3 * matched.value / r_nominal:.2f} times the "
+    f"paper's {r_nominal:.1f} mm), has a marker spread of {matched_row['marker_spread_mm']:.3f} mm against the "
+    f"{implied:.3f} mm the "
+    f"paper's numbers imply ({nominal_row['marker_spread_mm']:.3f} mm nominal), and its pairs use "
+    f"{min(matched_row['distinct_counts'])} to {max(matched_row['distinct_counts'])} servo settings on the "
+    f"experimental grid instead of {min(nominal_row['distinct_counts'])} to {max(nominal_row['distinct_counts'])}. "
+    f"Sec. V rows are on the synthetic hardware proxy.\n\n"
+    + "\n\n".join(f"**{verdict.capitalize()}** ({len(items)}):\n\n" + "\n".join(items)
+                   for verdict, items in groups.items())))

@@ -22,6 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch
+from IPython.display import Markdown, display
 from scipy.spatial.transform import Rotation
 
 from ccrlib import load_platform, solve_equilibrium
@@ -325,19 +326,36 @@ pinn.T
 
 # %% [markdown]
 # ## What this shows
-#
-# The robot was built from a description file with no code of its own: a rod of two segments with
-# their own strain bases, tendons that end inside it, a tip wrench as inputs, gravity off. Against
-# the other group's published model it agrees to a fraction of a micrometre where they publish, and
-# against an independent solution of the continuous equations to the discretization error the
-# convergence study predicts, everywhere we looked. Under large tensions with a tip load the robot has
-# more than one equilibrium of the same loads: which one a solver returns depends on where it starts
-# (ours from the unloaded robot, the shooting from its straight start), so a comparison of two models
-# must compare the same branch. Their model leaves out the point force of a tendon that runs on
-# through the boundary where tendons 1–3 end. Under tensions alone that force vanishes (the jump of
-# the bending does not turn a tendon that runs along the backbone), and leaving it out changes the
-# tip at rounding level only: their two published cases are unaffected. With a tip load the backbone
-# shears and twists, the tendon kinks at the boundary (where tendons 1–3 pull), and its force moves the
-# tip by 0.008 to 1.34 mm in the loaded cases of the table; our GVS model contains it (through the
-# tendon's length) and converges to the shooting solution with it. The PINN of notebook 04 trains on this robot with
-# the same code; with six coordinates and no closure its physics term is the equilibrium alone.
+
+# %% tags=["remove-input"]
+load_cols = ["fx", "fy", "fz", "lx", "ly", "lz"]
+loaded = peer[(peer[load_cols] != 0).any(axis=1)]
+tensions = peer.drop(loaded.index)
+kinked = loaded[loaded.kink_effect_mm > 1e-6]
+published = peer[peer.vs_theirs_mm.notna()]
+p8 = pinn.iloc[0]
+n_second = int(peer.other_equilibrium_mm.notna().sum())
+display(Markdown(
+    f"The robot was built from a description file with no code of its own: a rod of two segments with their own "
+    f"strain bases, tendons that end inside it, a tip wrench as inputs, gravity off ({rao.n} generalised "
+    f"coordinates). Against the other group's published model it agrees to {published.vs_theirs_mm.max() * 1e3:.2f} µm "
+    f"in the {len(published)} cases they publish, and against an independent shooting solution of the continuous "
+    f"equations to {peer.vs_shooting_mm.max():.1e} mm over all {len(peer)} cases. "
+    + (f"{n_second} of the cases have a second equilibrium of the same loads, which the shooting finds from a "
+       f"straight start: which one a solver returns depends on where it starts, so a comparison of two models must "
+       f"compare the same branch. " if n_second else "")
+    + f"Their model leaves out the point force of a tendon "
+    f"that runs on through the boundary where tendons 1–3 end. Under tensions alone that force vanishes (the jump "
+    f"of the bending does not turn a tendon that runs along the backbone): leaving it out moves the tip by at most "
+    f"{tensions.kink_effect_mm.max():.1e} mm over the {len(tensions)} tension-only cases, their published ones "
+    f"among them. "
+    + (f"With a tip load the backbone shears and twists, the tendon kinks at the boundary, and its force moves the "
+       f"tip by {kinked.kink_effect_mm.min():.3f} to {kinked.kink_effect_mm.max():.2f} mm in {len(kinked)} of the "
+       f"{len(loaded)} loaded cases; our GVS model contains it (through the tendon's length) and converges to the "
+       f"shooting solution with it. " if len(kinked) else
+       f"In none of the {len(loaded)} loaded cases here does the kink move the tip by more than a nanometre. ")
+    + f"The PINN of notebook 04 trains on this robot with the same code "
+    f"(with no closure, its physics term is the equilibrium alone): {p8['test rel. l2 error of q [%]']:.2f} % "
+    f"relative error on held-out inputs, tips within {p8['test tip error median [mm]']:.2f} mm (median), one "
+    f"prediction in {p8['one prediction [ms] (compiled)'] * 1e3:.0f} µs against "
+    f"{p8['one solve of this model [ms]']:.1f} ms for a solve."))

@@ -21,6 +21,7 @@ from .displacement import solve_displacement
 from .sensitivity import differentiable
 from .solution import EquilibriumSolution
 from .tension_driven import solve_tension_driven
+from .threads import threads_for
 
 __all__ = ["EquilibriumSolution", "solve_equilibrium", "warn_out_of_range"]
 
@@ -81,17 +82,22 @@ def solve_equilibrium(model, u, q0=None, tol: float = 1e-10, max_iter: int = 50,
     of the KKT system, :mod:`ccrlib.solve.sensitivity`): ``torch.autograd`` gives d(f(q))/du, and
     markers computed from q are differentiable too. The explicit dq/du is
     :func:`ccrlib.solve.sensitivity.equilibrium_sensitivity`.
+
+    A single input is solved on one torch thread (its matrices are too small to share), a batch
+    with torch's setting; :mod:`ccrlib.solve.threads` says why and how to change it.
     """
     if is_displacement_driven(model):     # strokes in: the tensions are unknowns too
         uc = model.check_u(u)
         if warn:
             warn_out_of_range(model, uc)
-        return solve_displacement(model, u, q0=q0, tol=tol, max_iter=max_iter, progress=progress, warn=warn)
+        with threads_for(uc.numel() // max(model.n_u, 1)):
+            return solve_displacement(model, u, q0=q0, tol=tol, max_iter=max_iter, progress=progress, warn=warn)
     require_static_model(model, "solve_equilibrium")
     u = model.check_u(u)
     if warn:
         warn_out_of_range(model, u)
-    sol = solve_tension_driven(model, u, q0=q0, tol=tol, max_iter=max_iter, progress=progress, warn=warn)
+    with threads_for(u.numel() // max(model.n_u, 1)):      # one input: one thread (ccrlib.solve.threads)
+        sol = solve_tension_driven(model, u, q0=q0, tol=tol, max_iter=max_iter, progress=progress, warn=warn)
     if u.requires_grad and torch.is_grad_enabled():     # q as a differentiable function of u
         sol.q = differentiable(model, sol.q, sol.lam, u)
     return sol

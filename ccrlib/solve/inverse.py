@@ -33,6 +33,7 @@ import torch
 from .arguments import require_static_model
 from .equilibrium import solve_equilibrium
 from .sensitivity import equilibrium_sensitivity
+from .threads import threads_for
 
 __all__ = ["InverseResult", "solve_inputs"]
 
@@ -176,59 +177,60 @@ def solve_inputs(model, target: dict, bounds=None, net=None, refine: bool = True
         return InverseResult(z((*batch, model.n_u)), z((*batch, M, 3)), z(batch), z(batch),
                              torch.zeros(batch, dtype=torch.bool), torch.zeros(batch, dtype=torch.bool),
                              torch.zeros(batch, dtype=torch.long), time.perf_counter() - t0)
-    p, mask = p.reshape(T, M, 3), mask.reshape(T, M)
-    nu = model.n_u
-    gen = torch.Generator().manual_seed(seed)
-    centre = (0.5 * (lo + hi)).expand(T, 1, nu)
-    rand = lo + (hi - lo) * torch.rand(T, max(starts - 1, 0), nu, dtype=_F64, generator=gen)
-    u_starts = torch.cat([centre, rand], dim=1)                               # (T, S, n_u)
+    with threads_for(T):             # one target: one thread (ccrlib.solve.threads)
+        p, mask = p.reshape(T, M, 3), mask.reshape(T, M)
+        nu = model.n_u
+        gen = torch.Generator().manual_seed(seed)
+        centre = (0.5 * (lo + hi)).expand(T, 1, nu)
+        rand = lo + (hi - lo) * torch.rand(T, max(starts - 1, 0), nu, dtype=_F64, generator=gen)
+        u_starts = torch.cat([centre, rand], dim=1)                               # (T, S, n_u)
 
-    def kinematics(q, pp, mm):
-        """Weighted residuals (B, 3M) and their Jacobian d r/d q (B, 3M, n), one kinematics pass."""
-        m, Jq = model.marker_kinematics(q.detach())
-        r = ((m - torch.nan_to_num(pp)) * mm[..., None]).reshape(len(q), -1)
-        return r, Jq.reshape(len(q), 3 * M, model.n) * mm.repeat_interleave(3, -1)[..., None]
+        def kinematics(q, pp, mm):
+            """Weighted residuals (B, 3M) and their Jacobian d r/d q (B, 3M, n), one kinematics pass."""
+            m, Jq = model.marker_kinematics(q.detach())
+            r = ((m - torch.nan_to_num(pp)) * mm[..., None]).reshape(len(q), -1)
+            return r, Jq.reshape(len(q), 3 * M, model.n) * mm.repeat_interleave(3, -1)[..., None]
 
-    def exact(pp, mm):
-        state = {"sol": None}
+        def exact(pp, mm):
+            state = {"sol": None}
 
-        def fun_and_jac(u):
-            sol = solve_equilibrium(model, u, q0=state["sol"], warn=False)      # warm after the first
-            state["sol"] = sol
-            r, Jq = kinematics(sol.q, pp, mm)
-            return r, Jq @ equilibrium_sensitivity(model, sol, jacobian="table")
-        return fun_and_jac
+            def fun_and_jac(u):
+                sol = solve_equilibrium(model, u, q0=state["sol"], warn=False)      # warm after the first
+                state["sol"] = sol
+                r, Jq = kinematics(sol.q, pp, mm)
+                return r, Jq @ equilibrium_sensitivity(model, sol, jacobian="table")
+            return fun_and_jac
 
-    def network(pp, mm):
-        def fun_and_jac(u):
-            q, G = net.physical_jacobian(u)                                     # forward mode, (B, n, n_u)
-            r, Jq = kinematics(q, pp, mm)
-            return r, Jq @ G
-        return fun_and_jac
+        def network(pp, mm):
+            def fun_and_jac(u):
+                q, G = net.physical_jacobian(u)                                     # forward mode, (B, n, n_u)
+                r, Jq = kinematics(q, pp, mm)
+                return r, Jq @ G
+            return fun_and_jac
 
-    # The centre of the box first; only targets it does not reach try the other starts (all at once).
-    search = network if net is not None else exact
-    u, cost, done, iters = _lm(search(p, mask), u_starts[:, 0], lo.expand(T, nu), hi.expand(T, nu), max_iter, tol)
-    rms = torch.sqrt(2 * cost / (3 * mask.sum(-1)))
-    again = (rms > reach_tol).nonzero()[:, 0]
-    if len(again) and u_starts.shape[1] > 1:
-        S = u_starts.shape[1] - 1
-        u0 = u_starts[again, 1:].reshape(-1, nu)
-        pS, mS = p[again].repeat_interleave(S, 0), mask[again].repeat_interleave(S, 0)
-        u2, c2, d2, i2 = _lm(search(pS, mS), u0, lo.expand(len(u0), nu), hi.expand(len(u0), nu), max_iter, tol)
-        best = c2.reshape(-1, S).argmin(dim=1)
-        pick = torch.arange(len(again)) * S + best
-        better = c2[pick] < cost[again]
-        take = again[better]
-        u[take], cost[take], done[take], iters[take] = u2[pick][better], c2[pick][better], d2[pick][better], \
-            i2[pick][better]
-    if net is not None and refine:
-        u, _, done, it2 = _lm(exact(p, mask), u, lo.expand(T, nu), hi.expand(T, nu), max_iter, tol)
-        iters = iters + it2
-    sol = solve_equilibrium(model, u, warn=False)
-    m = model.markers(sol.q).detach()
-    d = torch.linalg.vector_norm(m - torch.nan_to_num(p), dim=-1) * mask                   # (T, M)
-    rms = torch.sqrt((d ** 2).sum(-1) / mask.sum(-1))
-    return InverseResult(u.reshape(*batch, nu), m.reshape(*batch, M, 3), rms.reshape(batch),
-                         d.max(dim=-1).values.reshape(batch), done.reshape(batch),
-                         (rms <= reach_tol).reshape(batch), iters.reshape(batch), time.perf_counter() - t0)
+        # The centre of the box first; only targets it does not reach try the other starts (all at once).
+        search = network if net is not None else exact
+        u, cost, done, iters = _lm(search(p, mask), u_starts[:, 0], lo.expand(T, nu), hi.expand(T, nu), max_iter, tol)
+        rms = torch.sqrt(2 * cost / (3 * mask.sum(-1)))
+        again = (rms > reach_tol).nonzero()[:, 0]
+        if len(again) and u_starts.shape[1] > 1:
+            S = u_starts.shape[1] - 1
+            u0 = u_starts[again, 1:].reshape(-1, nu)
+            pS, mS = p[again].repeat_interleave(S, 0), mask[again].repeat_interleave(S, 0)
+            u2, c2, d2, i2 = _lm(search(pS, mS), u0, lo.expand(len(u0), nu), hi.expand(len(u0), nu), max_iter, tol)
+            best = c2.reshape(-1, S).argmin(dim=1)
+            pick = torch.arange(len(again)) * S + best
+            better = c2[pick] < cost[again]
+            take = again[better]
+            u[take], cost[take], done[take], iters[take] = u2[pick][better], c2[pick][better], d2[pick][better], \
+                i2[pick][better]
+        if net is not None and refine:
+            u, _, done, it2 = _lm(exact(p, mask), u, lo.expand(T, nu), hi.expand(T, nu), max_iter, tol)
+            iters = iters + it2
+        sol = solve_equilibrium(model, u, warn=False)
+        m = model.markers(sol.q).detach()
+        d = torch.linalg.vector_norm(m - torch.nan_to_num(p), dim=-1) * mask                   # (T, M)
+        rms = torch.sqrt((d ** 2).sum(-1) / mask.sum(-1))
+        return InverseResult(u.reshape(*batch, nu), m.reshape(*batch, M, 3), rms.reshape(batch),
+                             d.max(dim=-1).values.reshape(batch), done.reshape(batch),
+                             (rms <= reach_tol).reshape(batch), iters.reshape(batch), time.perf_counter() - t0)
