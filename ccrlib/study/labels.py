@@ -17,7 +17,8 @@ from __future__ import annotations
 
 __all__ = [
     "TABLE2", "SWEEP_RUNS", "TABLE3", "TABLE4", "GRADIENT_RATIOS", "WEIGHTS_COMPARISON", "MATCHED_VARIANT",
-    "REAL_TDCR", "METHOD", "MODEL", "PINN_MODEL", "INPUTS", "REL_L2_PCT", "MEAN_E_PHYS", "MEAN_E", "MEDIAN_TIME_MS",
+    "REAL_TDCR", "REACHABLE_SET", "CLOSED_LOOP", "PEER_TDCR",
+    "METHOD", "MODEL", "PINN_MODEL", "INPUTS", "REL_L2_PCT", "MEAN_E_PHYS", "MEAN_E", "MEDIAN_TIME_MS",
     "PINN_OURS", "PINN_PAPER_RECIPE", "PINN_TORCH", "PINN_PAPER_RECIPE_TORCH", "PINN_NUMPY", "PINN_C",
     "LM_SOLVER", "TEST_SPLIT", "on_inputs", "BEFORE_FINE_TUNING", "AFTER_FINE_TUNING", "TERM",
     "PAPER_WEIGHTS", "OUR_WEIGHTS", "effective_ratio", "VARIANT", "MEAN_TEST_RMSE", "QUANTITY", "PAPER",
@@ -34,6 +35,10 @@ GRADIENT_RATIOS = "05_finetuning_gradient_ratios"       # notebook 05: Sec. V's 
 WEIGHTS_COMPARISON = "05_finetuning_weights_comparison"  # notebook 05: either weighting against the control
 MATCHED_VARIANT = "06_matched_variant"                  # notebook 06
 REAL_TDCR = "09_real_tdcr"                              # notebook 09
+# Tables the page shows as they are (no row looked up): notebooks 07 and 08 name them themselves.
+REACHABLE_SET = "07_reachable_set"                      # notebook 07: the object's reach
+CLOSED_LOOP = "07_closed_loop"                          # notebook 07: marker control on the proxy
+PEER_TDCR = "08_peer_tdcr"                              # notebook 08: Rao et al.'s robot, case by case
 
 # -- Column headings shared by several tables ----------------------------------------------------------
 METHOD = "method"                 # Table III's and notebook 09's rows
@@ -114,6 +119,10 @@ LOOKUPS: dict[str, dict[str, tuple[str, ...]]] = {
     GRADIENT_RATIOS: {TERM: (), effective_ratio(PAPER_WEIGHTS): (), effective_ratio(OUR_WEIGHTS): ()},
     WEIGHTS_COMPARISON: {VARIANT: (), MEAN_TEST_RMSE: ()},
     MATCHED_VARIANT: {QUANTITY: (TENDON_OFFSET_ROW,), PAPER: (), NOMINAL: (), MATCHED: ()},
-    REAL_TDCR: {METHOD: REAL_METHODS, TRAIN_FRACTION: (), "rmse_mm": (), "median_mm": (), "p95_mm": (),
-                "max_mm": ()},
+    REAL_TDCR: {METHOD: REAL_METHODS, TRAIN_FRACTION: (), "train_rows": (), "rmse_mm": (), "median_mm": (),
+                "p95_mm": (), "max_mm": ()},
+    REACHABLE_SET: {QUANTITY: (), "value": ()},
+    CLOSED_LOOP: {c: () for c in ("controller", "targets", "final_rmse_mm", "final_measured_rmse_mm",
+                                  "steps_to_floor", "median_step_ms")},
+    PEER_TDCR: {c: () for c in ("case", "theirs_x_mm", "vs_theirs_mm", "vs_shooting_mm", "vs_shooting_deg")},
 }

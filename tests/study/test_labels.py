@@ -51,8 +51,10 @@ def test_the_results_page_finds_every_table_and_row_in_the_committed_results() -
     page = results_page.results_page(paths.ROOT / "results")
     assert "not in these results" not in page
     assert "rows missing" not in page and "Our table lacks one of the two rows" not in page
-    # Table III's pair and its like-for-like rows were picked by label.
-    for label in (labels.PINN_TORCH, labels.LM_SOLVER, labels.PINN_PAPER_RECIPE_TORCH, labels.PINN_NUMPY):
+    # Table III's pair (named above its table) and its like-for-like rows were picked by label.
+    for label in (labels.PINN_TORCH, labels.LM_SOLVER):
+        assert f"*{label}* as the" in page, label
+    for label in (labels.PINN_TORCH, labels.PINN_PAPER_RECIPE_TORCH, labels.PINN_NUMPY):
         assert f"| {label} |" in page, label
     assert "times on the test split" in page                  # the two test-split rows were found
     for method in labels.REAL_METHODS:
