@@ -18,7 +18,10 @@ book is built, :func:`write_assets` writes one script, ``ccr_data.js``, that def
   and :mod:`ccrlib.model.lie`;
 * ``exact``: exact equilibria at the nodes of an input grid (:func:`exact_asset`; the 11^4 grid of
   the datasets by default), as little-endian float64 in base64, for the comparison the page shows
-  when the sliders sit on a node.
+  when the sliders sit on a node;
+* ``motion``: how far those equilibria move the platform from its u = 0 equilibrium, in the plane
+  of that shape and out of it (:func:`motion_asset`): the page sizes its default exaggeration of
+  the drawn motion from it and prints it.
 
 A script rather than a JSON file, because a page opened from disk (``file://``) may not fetch
 files, but may load scripts.
@@ -37,7 +40,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["network_asset", "exact_asset", "write_assets", "ASSET_NAME", "PAGE_SCRIPT", "MAX_EXACT_NODES"]
+__all__ = ["network_asset", "exact_asset", "motion_asset", "write_assets", "ASSET_NAME", "PAGE_SCRIPT",
+           "MAX_EXACT_NODES"]
 
 _F64 = torch.float64
 
@@ -81,15 +85,10 @@ def network_asset(net) -> dict:
     }
 
 
-def exact_asset(model, points: int = 11) -> dict:
-    """Exact equilibria on the grid of ``points`` values per input over the input ranges (the
-    datasets' 11^4 grid by default): ``{"values": [per input], "q": base64 of (points^n_u, n)
-    little-endian float64, row-major, the last input varying fastest}``.
-
-    :raises ValueError: for ``points`` < 2, an input whose range is not finite (a grid over it has
-        no nodes to solve), or a grid of more than :data:`MAX_EXACT_NODES` nodes.
-    :raises RuntimeError: if an equilibrium of the grid does not converge (never silently wrong).
-    """
+def _grid_equilibria(model, points: int) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
+    """The grid of ``points`` values per input over the input ranges and its exact equilibria:
+    (axes, u (points^n_u, n_u) [N], q (points^n_u, n)), the last input varying fastest.
+    Raises as :func:`exact_asset` says."""
     from ..solve.equilibrium import solve_equilibrium
 
     if isinstance(points, bool) or not isinstance(points, numbers.Integral) or points < 2:
@@ -110,12 +109,67 @@ def exact_asset(model, points: int = 11) -> dict:
         bad = u[~sol.converged]
         raise RuntimeError(f"{len(bad)} equilibria of the page's exact table did not converge, "
                            f"e.g. at u = {bad[0].tolist()}")
-    q = np.ascontiguousarray(sol.q.detach().numpy(), dtype="<f8")
-    return {"values": [a.tolist() for a in axes], "n": model.n, "q": base64.b64encode(q.tobytes()).decode("ascii")}
+    return axes, u, sol.q.detach()
+
+
+def _exact_table(axes: list[torch.Tensor], q: torch.Tensor) -> dict:
+    q = np.ascontiguousarray(q.numpy(), dtype="<f8")
+    return {"values": [a.tolist() for a in axes], "n": q.shape[-1], "q": base64.b64encode(q.tobytes()).decode("ascii")}
+
+
+def exact_asset(model, points: int = 11) -> dict:
+    """Exact equilibria on the grid of ``points`` values per input over the input ranges (the
+    datasets' 11^4 grid by default): ``{"values": [per input], "q": base64 of (points^n_u, n)
+    little-endian float64, row-major, the last input varying fastest}``.
+
+    :raises ValueError: for ``points`` < 2, an input whose range is not finite (a grid over it has
+        no nodes to solve), or a grid of more than :data:`MAX_EXACT_NODES` nodes.
+    :raises RuntimeError: if an equilibrium of the grid does not converge (never silently wrong).
+    """
+    axes, _, q = _grid_equilibria(model, points)
+    return _exact_table(axes, q)
+
+
+def motion_asset(model, u: torch.Tensor, q: torch.Tensor) -> dict:
+    """How far the equilibria q (N, n) at the inputs u (N, n_u) [N] move the platform from its
+    equilibrium at u = 0, over every station of every rod up to its tip. The plane is the best-fit
+    plane of the u = 0 shape's stations (for the paper's platform the arms' plane, x-z); a
+    displacement d splits into its component along the plane's unit normal and the rest.
+
+    Returns ``{"normal": (3,), "span_m": the largest extent of the u = 0 shape along x, y or z,
+    "largest_m", "largest_u", "in_plane_m", "in_plane_u", "out_of_plane_m", "out_of_plane_u",
+    "rods": [{"name", "largest_m", "in_plane_m", "out_of_plane_m"}]}``, lengths in metres, each
+    ``*_u`` the input (n_u,) [N] where that largest displacement occurs.
+    """
+    from ..solve.equilibrium import solve_equilibrium
+
+    rest = solve_equilibrium(model, torch.zeros(model.n_u, dtype=_F64), warn=False)
+    if not bool(rest.converged):
+        raise RuntimeError("the equilibrium at u = 0 did not converge")
+    on_rod = [torch.arange(model.stack.S) <= tip for tip in model.tips]      # stations up to each tip
+    p0 = model.poses(rest.q.detach())[..., :3, 3]                                # (R, S, 3)
+    points = torch.cat([p0[r][on_rod[r]] for r in range(len(on_rod))])
+    centred = points - points.mean(0)
+    normal = torch.linalg.svd(centred, full_matrices=False).Vh[-1]             # least-variance direction
+    d = model.poses(q)[..., :3, 3] - p0                                          # (N, R, S, 3)
+    out = (d @ normal).abs()
+    parts = {"largest": d.norm(dim=-1), "in_plane": (d - (d @ normal)[..., None] * normal).norm(dim=-1),
+             "out_of_plane": out}
+    result = {"normal": normal.tolist(), "span_m": float((points.max(0).values - points.min(0).values).max())}
+    rods = [{"name": name} for name in model.rod_names]
+    for key, size in parts.items():
+        per_rod = torch.stack([size[:, r][:, on_rod[r]].amax(-1) for r in range(len(on_rod))], -1)   # (N, R)
+        node = int(per_rod.amax(-1).argmax())
+        result[f"{key}_m"] = float(per_rod[node].max())
+        result[f"{key}_u"] = u[node].tolist()
+        for r, rod in enumerate(rods):
+            rod[f"{key}_m"] = float(per_rod[:, r].max())
+    result["rods"] = rods
+    return result
 
 
 def write_assets(net, model, dest: str | os.PathLike[str], points: int = 11, source: str = "") -> list[Path]:
-    """Write ``ccr_data.js`` (network, kinematics, exact table) and copy the page script into
+    """Write ``ccr_data.js`` (network, kinematics, exact table, motion) and copy the page script into
     ``dest``; atomically (a temporary file, then a rename). ``source`` says where the network came
     from (shown on the page). Returns the written paths.
 
@@ -126,8 +180,9 @@ def write_assets(net, model, dest: str | os.PathLike[str], points: int = 11, sou
                          f"platform has n_u = {model.n_u}, n = {model.n}")
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
+    axes, u, q = _grid_equilibria(model, points)
     data = {"source": source, "network": network_asset(net), "kinematics": model.kinematic_structure(),
-            "exact": exact_asset(model, points)}
+            "exact": _exact_table(axes, q), "motion": motion_asset(model, u, q)}
     text = "// Generated by ccrlib.study.interactive: do not edit.\nwindow.CCR_INTERACTIVE = " \
         + json.dumps(data, separators=(",", ":"), allow_nan=False) + ";\n"
     out = []

@@ -230,6 +230,121 @@ def test_interactive_page_computes_what_python_does(html: Path, smoke_results: P
             assert (31, 119, 180) in present and (255, 127, 14) in present, f"{size}: the robot is not drawn"
 
 
+# A page opened inside an iframe of a fixed size, so that its viewport is that size both for
+# --dump-dom and for --screenshot (headless Chromium's window is at least 500 px wide when it dumps
+# the DOM, and its viewport then also loses the height of the browser's frame). With
+# --allow-file-access-from-files the outer page reads the inner one's layout: the bounding boxes
+# (x, y, width, height in CSS px, from the viewport's top left) of the view and the two fieldsets,
+# first as loaded, then scrolled so that the inputs, then the "Show" fieldset, end at the viewport's
+# bottom; written as JSON into the outer body's data-layout.
+FRAME = """<!DOCTYPE html><html><body style="margin:0">
+<iframe id="page" src="{src}" width="{width}" height="{height}" style="border:0; display:block"></iframe>
+<script>
+document.getElementById("page").addEventListener("load", () => {{
+  const win = document.getElementById("page").contentWindow, doc = win.document;
+  const box = (id) => {{
+    const r = doc.getElementById(id).getBoundingClientRect();
+    return [r.left, r.top, r.width, r.height];
+  }};
+  const boxes = () => ({{ view: box("ccr-view"), inputs: box("ccr-inputs"), show: box("ccr-show") }});
+  const scrollToEnd = (id) => win.scrollTo({{ top: win.scrollY + doc.getElementById(id).getBoundingClientRect().bottom
+    - win.innerHeight, behavior: "instant" }});
+  const layout = {{ window: [win.innerWidth, win.innerHeight], loaded: boxes() }};
+  if ({measure}) {{
+    scrollToEnd("ccr-inputs");
+    layout.inputs = boxes();
+    scrollToEnd("ccr-show");
+    layout.show = boxes();
+    win.scrollTo({{ top: 0, behavior: "instant" }});
+  }}
+  document.body.setAttribute("data-layout", JSON.stringify(layout));
+}});
+</script></body></html>"""
+
+
+def _framed(exe: str, page: Path, tmp_path: Path, query: str, size: str, *args: str,
+            measure: bool = False) -> subprocess.CompletedProcess:
+    width, height = size.split(",")
+    frame = tmp_path / "frame.html"
+    frame.write_text(FRAME.format(src=page.as_uri() + query, width=width, height=height,
+                                  measure="true" if measure else "false"), encoding="utf-8")
+    return _browse(exe, frame, tmp_path / "profile", "--allow-file-access-from-files", *args, size=size)
+
+
+def _layout(dom: str) -> dict:
+    import html as html_lib
+    import json
+
+    m = re.search(r'<body[^>]*data-layout="([^"]*)"', dom)
+    assert m, "the framed page wrote no layout (was it loaded?)"
+    return json.loads(html_lib.unescape(m.group(1)))
+
+
+def _view_pixels(exe: str, page: Path, tmp_path: Path, query: str, box: list):
+    """The view's pixels, an int16 array (height, width, 3), in a 1280 x 1400 window, inside its 1 px
+    border; box: its [x, y, width, height] there."""
+    import numpy as np
+    from PIL import Image
+
+    shot = tmp_path / "view.png"
+    shot.unlink(missing_ok=True)
+    proc = _framed(exe, page, tmp_path, query, "1280,1400", f"--screenshot={shot}")
+    assert shot.is_file(), f"no screenshot: {proc.stderr[-2000:]}"
+    x, y, w, h = box
+    with Image.open(shot) as im:
+        return np.asarray(im.convert("RGB").crop((round(x) + 1, round(y) + 1, round(x + w) - 1, round(y + h) - 1)),
+                          dtype=np.int16)
+
+
+def test_interactive_view_shows_the_motion(html: Path, tmp_path: Path) -> None:
+    """The tendons move the platform by millimetres at most; the view draws that motion exaggerated
+    enough to see: at the default view and exaggeration, the view at u = (3, -2, 4, -1) and at +-5 N
+    on all four inputs differs from the view at u = 0 in at least 10 % of its pixels (it was 2.4 %
+    at the one x10 of old). The default factors draw the largest motion over the grid at 8-20 % of
+    the platform's span, and the page says that they are drawn only."""
+    import json
+
+    import numpy as np
+
+    exe = _chromium()
+    page = html / "interactive.html"
+    proc = _framed(exe, page, tmp_path, "", "1280,1400", "--dump-dom")
+    box = _layout(proc.stdout)["loaded"]["view"]
+    assert box[2] > 600 and box[3] > 330, f"the view is {box[2]:.0f} x {box[3]:.0f} px in a 1280 px window"
+    rest = _view_pixels(exe, page, tmp_path, "?u=0,0,0,0", box)
+    for u in ("3,-2,4,-1", "5,5,5,5", "-5,-5,-5,-5"):
+        moved = _view_pixels(exe, page, tmp_path, f"?u={u}", box)
+        differ = float((np.abs(moved - rest).max(-1) > 24).mean())
+        assert differ >= 0.10, f"u = ({u}): only {100 * differ:.1f} % of the view's pixels differ from u = 0"
+    # the default factors, from the exported motion of the exact equilibria
+    data = (html / "_static" / "interactive" / "ccr_data.js").read_text(encoding="utf-8")
+    motion = json.loads(data[data.index("= ") + 2:].rstrip().rstrip(";"))["motion"]
+    dom = _browse(exe, page, tmp_path / "profile", "--dump-dom", query="?u=3,-2,4,-1").stdout
+    m = re.search(r"motion from u = 0 drawn ×(\d+) in the arms' plane, ×(\d+) out of it", dom)
+    assert m, "the view does not say that (and how) the motion is exaggerated"
+    for factor, largest in zip(map(int, m.groups()), (motion["in_plane_m"], motion["out_of_plane_m"])):
+        assert 0.08 < factor * largest / motion["span_m"] <= 0.2, (factor, largest, motion["span_m"])
+    assert "the numbers here and below are never exaggerated" in dom
+
+
+def test_interactive_view_stays_beside_the_sliders(html: Path, tmp_path: Path) -> None:
+    """In a narrow (phone) window the view sits above the sliders and stays in sight while they are
+    used: scrolled so that the inputs, then the other controls, end at the window's bottom, the view
+    is still wholly in the window, above them."""
+    exe = _chromium()
+    page = html / "interactive.html"
+    for size in ("420,800", "1280,800"):
+        layout = _layout(_framed(exe, page, tmp_path, "?u=3,-2,4,-1", size, "--dump-dom", measure=True).stdout)
+        width, height = layout["window"]
+        assert [width, height] == [int(v) for v in size.split(",")], layout
+        for scrolled in ("inputs", "show"):
+            x, y, w, h = layout[scrolled]["view"]
+            top = layout[scrolled][scrolled][1]
+            assert 0 <= y and y + h <= top <= height, (f"{size}, scrolled to the {scrolled}: view {y:.0f}-{y + h:.0f} "
+                                                       f"px, they from {top:.0f} px, window {height} px")
+            assert 0 <= x and x + w <= width
+
+
 def test_an_unwritable_or_empty_out_is_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # /proc/x used to end in a FileNotFoundError traceback from pathlib; "" meant the working directory
     blocker = tmp_path / "a-file"

@@ -20,7 +20,7 @@ from ccrlib import make_platform, solve_equilibrium
 from ccrlib.learn.networks import NetworkConfig, ShapeNetwork
 from ccrlib.model.lie import exp_se3
 from ccrlib.study import book
-from ccrlib.study.interactive import ASSET_NAME, PAGE_SCRIPT, exact_asset, network_asset, write_assets
+from ccrlib.study.interactive import ASSET_NAME, PAGE_SCRIPT, exact_asset, motion_asset, network_asset, write_assets
 
 F64 = torch.float64
 
@@ -136,12 +136,33 @@ def test_exact_table_holds_the_equilibria_of_the_grid(model):
         exact_asset(model, points=1)
 
 
+def test_motion_asset_measures_the_grids_displacements(model):
+    """The largest displacements of the stations from the u = 0 equilibrium, split along the normal of
+    that shape's plane (the arms' x-z plane: y), at the inputs given."""
+    u = torch.tensor([[0.0, 5.0, 0.0, -5.0], [5.0, 5.0, 5.0, 5.0]], dtype=F64)
+    q = solve_equilibrium(model, u).q
+    M = json.loads(json.dumps(motion_asset(model, u, q)))
+    assert abs(abs(M["normal"][1]) - 1) < 1e-12 and M["span_m"] == pytest.approx(0.629)
+    p0 = model.poses(solve_equilibrium(model, torch.zeros(4, dtype=F64)).q)[..., :3, 3]
+    d = model.poses(q)[..., :3, 3] - p0                            # (2, R, S, 3); stations past a tip repeat it
+    assert M["largest_m"] == pytest.approx(float(d.norm(dim=-1).max()), rel=1e-12)
+    assert M["out_of_plane_m"] == pytest.approx(float(d[..., 1].abs().max()), rel=1e-9)
+    assert M["in_plane_m"] == pytest.approx(float(d[..., [0, 2]].norm(dim=-1).max()), rel=1e-9)
+    # u2 - u4 bends the arms out of their plane, u1 and u3 in it (and much less)
+    assert M["out_of_plane_u"] == [0.0, 5.0, 0.0, -5.0] and M["in_plane_u"] == [5.0, 5.0, 5.0, 5.0]
+    assert M["in_plane_m"] < 0.2 * M["out_of_plane_m"]
+    assert [r["name"] for r in M["rods"]] == list(model.rod_names)
+    assert max(r["largest_m"] for r in M["rods"]) == M["largest_m"]
+
+
 def test_write_assets_is_atomic_and_checks_the_network(model, tmp_path):
     net = tiny_net(model)
     paths = write_assets(net, model, tmp_path / "a", points=2, source="test")
     assert [p.name for p in paths] == [ASSET_NAME, PAGE_SCRIPT.name]
     text = paths[0].read_text()
     assert text.startswith("// Generated") and "window.CCR_INTERACTIVE = {" in text
+    data = json.loads(text[text.index("= ") + 2:].rstrip().rstrip(";"))
+    assert set(data) == {"source", "network", "kinematics", "exact", "motion"}
     assert not list((tmp_path / "a").glob("*.partial"))
     other = ShapeNetwork(NetworkConfig(n_inputs=3), -torch.ones(3), torch.ones(3), torch.zeros(16), torch.ones(16))
     with pytest.raises(ValueError, match="n_u = 4"):
@@ -284,6 +305,16 @@ def test_an_out_of_range_query_is_clipped_with_a_message(page_assets):
     out = _open_page(_node(), page_assets[1], "?u=9,0,0,-7.5")
     assert out["computed"]["u"] == [5, 0, 0, -5] and out["boxes"] == ["5", "0", "0", "-5"]
     assert "u1 = 9 is outside [-5, 5] N and was clipped" in out["readout"]
+
+
+def test_a_view_in_the_query_is_taken_or_ignored_with_a_message(page_assets):
+    for query in ("?view=side", "?view=90,0", "?u=1,0,0,0&view=-20.5,30"):
+        out = _open_page(_node(), page_assets[1], query)
+        assert "?view= needs" not in out["readout"], query
+    out = _open_page(_node(), page_assets[1], "?u=1,0,0,0&view=sideways")
+    assert out["computed"]["u"] == [1, 0, 0, 0]
+    assert ('?view= needs one of above, front, side, top, oblique or azimuth,elevation in degrees, got "sideways"'
+            in out["readout"])
 
 
 def test_the_exact_table_refuses_unbounded_inputs_and_oversized_grids(model):
