@@ -1,7 +1,7 @@
 """Every repository path and every ``ccrlib.`` name that the reader-facing files name exists.
 
-Checked files: README.md, data/README.md, environment.txt and .ci/run. A path counts when its
-first component is a top-level entry of the repository (``ccrlib/...``, ``tests/...``,
+Checked files: README.md, data/README.md, environment.txt, .ci/run and book/reproducibility.md.
+A path counts when its first component is a top-level entry of the repository (``ccrlib/...``, ``tests/...``,
 ``notebooks/...``, ...); names with placeholders (``NN_name``, ``<...>``, ``$VAR``, ``*``) are
 patterns, not paths. A dotted ``ccrlib.x.y`` must import as a module or be an attribute of one.
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = ("README.md", "data/README.md", "environment.txt", ".ci/run")
+FILES = ("README.md", "data/README.md", "environment.txt", ".ci/run", "book/reproducibility.md")
 TOP = {p.name for p in ROOT.iterdir() if not p.name.startswith(".git")} - {".venv", ".ci-venv"}
 PLACEHOLDER = re.compile(r"NN_|<|>|\$|\*|\{|\}|DIR")
 #: What a build writes (the book's HTML): named, not committed.
