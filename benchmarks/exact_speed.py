@@ -64,6 +64,7 @@ import csv
 import importlib.metadata
 import json
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -446,6 +447,9 @@ def main(argv=None) -> None:
     args = parse_args(argv)
     if args.worker:
         return worker(args)
+    # A SIGTERM (timeout, kill) exits through the with-blocks: the old tree's temporary directory is
+    # removed and subprocess.run kills the running worker.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     new_tree = args.new.resolve()
     old_rev = git("rev-parse", "--short", f"{args.old}^{{commit}}")
     # The default-threads processes only when a selected figure is measured there.
