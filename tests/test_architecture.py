@@ -2,7 +2,7 @@
 name beginning with ``_`` crosses a module boundary, and what other layers use of a model is its
 public contract (:class:`ccrlib.model.contract.StaticModel` and the documented attributes).
 
-Layers, bottom up: the foundation modules (``ccrlib.paths``, ``ccrlib.paper``), ``model``, ``solve``,
+Layers, bottom up: the foundation modules (``ccrlib.paths``, ``ccrlib.paper``, ``ccrlib.builds``), ``model``, ``solve``,
 ``data``, ``learn``, and on top, side by side, ``studies`` (the code of single studies) and ``study``
 (the pipeline: runner, profiles, tables, the book). The two top packages both build on the library
 and neither imports the other: a study does not depend on how notebooks are run or pages built, and
@@ -23,7 +23,7 @@ from ccrlib.model.contract import StaticModel
 PACKAGE = Path(ccrlib.__file__).resolve().parent
 # Bottom up; the packages of one level may not import each other.
 LAYERS = [{"model"}, {"solve"}, {"data"}, {"learn"}, {"studies", "study"}]
-FOUNDATION = {"paths", "paper"}
+FOUNDATION = {"paths", "paper", "builds"}
 SOURCES = sorted(p for p in PACKAGE.rglob("*.py") if p.parent != PACKAGE or p.stem in FOUNDATION)
 
 

@@ -37,16 +37,14 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 import os
-import platform
 import shlex
-import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ..builds import build_library, cache_dir, compiler_version, find_compiler, remove_library
 
 __all__ = ["CompiledNetwork", "network_kernel", "kernel_status", "forget_kernel", "clear_cache", "find_compiler",
            "SOURCE", "ARCH_FLAGS"]
@@ -62,7 +60,7 @@ _CACHE_VERSION = b"2"      # bump when the build procedure changes in a way the 
 ARCH_FLAGS = (("-march=native", "-mprefer-vector-width=256"), ("-march=native",), ())
 _ACTIVATIONS = {"expit": 0, "relu": 1}
 
-_state: dict = {}   # once per process: "lib" (ctypes.CDLL or None), "status" (str), "private_cache"
+_state: dict = {}   # once per process: "lib" (ctypes.CDLL or None), "status" (str)
 
 
 class _Network(ctypes.Structure):
@@ -150,9 +148,8 @@ def clear_cache() -> list[Path]:
     """Delete the cached builds (the next use builds again); returns the files removed."""
     forget_kernel()
     removed = []
-    for path in _cache_dir().glob("mlp_kernel-*.so"):
-        path.unlink(missing_ok=True)
-        _digest_path(path).unlink(missing_ok=True)
+    for path in cache_dir().glob("mlp_kernel-*.so"):
+        remove_library(path)
         removed.append(path)
     return removed
 
@@ -164,15 +161,15 @@ def _load():
     if cc is None:
         return None, f"{problem}: NumPy path"
     try:
-        version = subprocess.run([*cc, "--version"], capture_output=True, text=True, errors="replace",
-                                 timeout=30).stdout
+        version = compiler_version(cc)
     except (OSError, subprocess.SubprocessError) as exc:
         return None, f"the C compiler {shlex.join(cc)} does not run ({exc}): NumPy path"
     failures = []
     for arch in ARCH_FLAGS:
         flags = _COMPILE_FLAGS + arch
         try:
-            path = _build(cc, version, flags)
+            path = build_library("mlp_kernel", SOURCE, cc, version, flags, _LINK_FLAGS, _LIBS,
+                                 key=(_CACHE_VERSION,), timeout=120)
         except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
             failures.append(f"[{' '.join(arch) or 'portable'}] {exc}")
             continue
@@ -188,113 +185,8 @@ def _load():
         if error <= 1e-12:                          # False for NaN too
             return lib, f"compiled C kernel ({Path(cc[0]).name} {' '.join(flags)}; {path})"
         failures.append(f"[{' '.join(arch) or 'portable'}] the built kernel {reason}")
-        path.unlink(missing_ok=True)                # never reuse a rejected build
-        _digest_path(path).unlink(missing_ok=True)
+        remove_library(path)                        # never reuse a rejected build
     return None, f"the C kernel could not be built or used ({'; '.join(failures)}): NumPy path"
-
-
-def find_compiler() -> tuple[list[str] | None, str | None]:
-    """The C compiler the kernel is built with: (its command as a list, None), or (None, why
-    there is none). ``$CC``, if set, is used alone (it may carry words, e.g. ``ccache gcc``);
-    else the first of ``cc``, ``gcc``, ``clang`` on the ``PATH``."""
-    if os.environ.get("CC", "").strip():
-        cc = shlex.split(os.environ["CC"])
-        found = shutil.which(cc[0])
-        if found is None:
-            return None, f"$CC={os.environ['CC']!r} is not found"
-        return [found, *cc[1:]], None
-    for name in ("cc", "gcc", "clang"):
-        if shutil.which(name):
-            return [shutil.which(name)], None
-    return None, "no C compiler ($CC, cc, gcc or clang) found"
-
-
-def _cache_dir() -> Path:
-    if os.environ.get("CCRLIB_NATIVE_CACHE"):
-        return Path(os.environ["CCRLIB_NATIVE_CACHE"])
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "ccrlib"
-
-
-def _cpu_flags() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
-            if line.startswith(("flags", "Features")):
-                return line
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _build(cc: list[str], version: str, flags: tuple[str, ...]) -> Path:
-    """The path of the kernel built with ``flags``, compiling and linking it unless cached."""
-    source = SOURCE.read_bytes()
-    key = hashlib.sha256(b"\0".join([_CACHE_VERSION, source, shlex.join(cc).encode(),
-                                     " ".join(flags).encode(), " ".join(_LINK_FLAGS + _LIBS).encode(),
-                                     version.encode(), _cpu_flags().encode(), platform.machine().encode()]))
-    cache = _cache_dir()
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        # Not a shared, predictable folder in /tmp: a private one, for this process only.
-        cache = Path(_state.setdefault("private_cache", tempfile.mkdtemp(prefix="ccrlib-native-")))
-    target = cache / f"mlp_kernel-{key.hexdigest()[:16]}.so"
-    if _is_intact(target):
-        return target
-    with tempfile.TemporaryDirectory(dir=cache) as tmp:
-        obj, lib = Path(tmp) / "mlp_kernel.o", Path(tmp) / "mlp_kernel.so"
-        for step in ([*cc, *flags, "-c", str(SOURCE), "-o", str(obj)],
-                     [*cc, *_LINK_FLAGS, str(obj), "-o", str(lib), *_LIBS]):     # no -ffast-math here
-            done = subprocess.run(step, capture_output=True, text=True, errors="replace", timeout=120)
-            if done.returncode != 0:
-                message = (done.stderr.strip() or done.stdout.strip() or "no message").splitlines()[-1]
-                raise RuntimeError(f"{Path(cc[0]).name} exited with {done.returncode}: {message}")
-        data = lib.read_bytes()
-        # The library first, its digest second: a digest on disk always describes a complete
-        # library written before it (a reader that sees a newer library with an older digest
-        # finds them disagree and builds again, which is safe).
-        _write_durably(lib, data, target)
-        digest = Path(tmp) / "mlp_kernel.so.sha256"
-        _write_durably(digest, _digest_line(data), _digest_path(target))
-    return target
-
-
-def _digest_path(library: Path) -> Path:
-    return library.with_name(library.name + ".sha256")
-
-
-def _digest_line(data: bytes) -> bytes:
-    return f"{len(data)} {hashlib.sha256(data).hexdigest()}\n".encode()
-
-
-def _is_intact(library: Path) -> bool:
-    """Whether ``library`` exists and has the size and SHA-256 digest its ``.sha256`` file records."""
-    try:
-        recorded = _digest_path(library).read_bytes()
-        data = library.read_bytes()
-    except OSError:
-        return False
-    return recorded == _digest_line(data)
-
-
-def _write_durably(scratch: Path, data: bytes, target: Path) -> None:
-    """Write ``data`` to ``scratch`` (a file in ``target``'s folder), flush it to disk, then
-    rename it onto ``target`` and flush the folder: ``target`` is never seen incomplete."""
-    with open(scratch, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(scratch, target)
-    try:
-        folder = os.open(target.parent, os.O_RDONLY)
-    except OSError:
-        return                                   # a folder that cannot be opened cannot be synced
-    try:
-        os.fsync(folder)
-    except OSError:
-        pass
-    finally:
-        os.close(folder)
 
 
 def _self_check(lib) -> float:
