@@ -103,6 +103,7 @@ ROWS = (
     Row("import", "import", "import ccrlib (torch pre-imported)", (ONE,), None),
     Row("import_torch", "import", "import torch + import ccrlib", (ONE,), None),
     Row("platform", "import", "make_platform()", (ONE,), None),
+    Row("prepare", "import", "model.prepare() (compiled model, disk cache)", (ONE,), None),
     Row("first", "first", "first solve_equilibrium in a process", MODES, 0.5, single=True),
     Row("paper_cold", "paper", "paper chain, cold single solve", MODES, 2e-3, single=True),
     Row("paper_warm", "paper", "paper chain, warm single solve", MODES, 0.5e-3, single=True),
@@ -182,6 +183,8 @@ def worker(args) -> None:
     # The first solve is always made: the paper chain's cold figures are "after the model's first solve".
     solve = ccrlib.solve_equilibrium
     res["platform"], model = timed(ccrlib.make_platform)
+    if args.prepare and hasattr(model, "prepare"):
+        res["prepare"], res["prepare_status"] = timed(model.prepare)
     u1 = torch.tensor(U1, dtype=f64)
     res["first"], sol = timed(lambda: solve(model, u1))
     res["q_u1"] = sol.q.tolist()
@@ -209,6 +212,8 @@ def worker(args) -> None:
             tendons = {t.input for t in m.description.tendons}
             rao["mask"] = torch.tensor([n in tendons for n in m.input_names], dtype=f64)
             rao["lo"], rao["hi"] = m.input_ranges[:, 0], m.input_ranges[:, 1]
+            if args.prepare and hasattr(m, "prepare"):
+                res["rao_prepare_status"] = m.prepare()
             solve(m, (rao["lo"] + rao["hi"]) / 2 * rao["mask"])        # its one-time set-up, untimed
         return rao["model"], rao["lo"], rao["hi"], rao["mask"]
 
@@ -316,6 +321,7 @@ def worker_env(tree: Path, threads: str) -> dict:
 def run_side(name: str, tree: Path, models: list[Path], threads: str, args) -> dict:
     """One repetition of one side at one thread setting, in a fresh process; its measurements."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--threads", threads,
+           *([] if args.prepare else ["--no-prepare"]),
            "--levels", str(args.levels), "--loaded", str(args.loaded), "--batch", str(args.batch),
            "--only", ",".join(args.only), "--model", *map(str, models)]
     proc = subprocess.run(cmd, cwd=tree, env=worker_env(tree, threads), capture_output=True, text=True)
@@ -423,6 +429,8 @@ def parse_args(argv=None):
     ap.add_argument("--csv", type=Path, help="also write the table as CSV (times in s)")
     ap.add_argument("--only", type=lambda s: [k.strip() for k in s.split(",") if k.strip()], default=list(GROUPS),
                     help=f"comma-separated figure groups to measure, of: {','.join(GROUPS)} (default: all)")
+    ap.add_argument("--no-prepare", dest="prepare", action="store_false",
+                    help="do not call model.prepare() (the compiled model) on the new side")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--threads", choices=MODES, default=ONE, help=argparse.SUPPRESS)
     ap.add_argument("--levels", type=int, default=11, help=argparse.SUPPRESS)
@@ -473,6 +481,11 @@ def main(argv=None) -> None:
               f"{N_SINGLE} timed, Rao with tip loads {args.loaded}; Rao batch {args.batch} inputs")
         print(f"{args.repeats} repetition(s) of one process per side and thread setting ({', '.join(modes)}), "
               f"old and new alternating; figures: {','.join(args.only)}")
+        if args.prepare:        # untimed: builds the compiled models into the disk cache, if not there
+            just_import = argparse.Namespace(**{**vars(args), "only": ["import"]})
+            warm = run_side("new", new_tree, sides["new"][1], ONE, just_import)
+            print(f"prepare (untimed, fills the disk cache): {warm.get('prepare_status', 'n/a')} "
+                  f"in {fmt(warm.get('prepare'), 's')} s")
         for r in range(args.repeats):
             for threads in modes:
                 for name, (tree, models) in sides.items():
@@ -512,6 +525,9 @@ def main(argv=None) -> None:
             o, n = (f"{o:.2e}" if isinstance(o, float) else o), (f"{n:.2e}" if isinstance(n, float) else n)
             checks.append(f"{what}: old {o}, new {n}")
     print("check: " + "; ".join(checks) + f"; model file new: {first_new.get('model_file', 'n/a')}")
+    for key, what in (("prepare_status", "paper chain"), ("rao_prepare_status", "Rao")):
+        if key in first_new:
+            print(f"new, model.prepare() of the {what}: {first_new[key]}")
     for side in ("old", "new"):
         errors = {g: e for m in modes for res in results[side][m] for g, e in res["errors"].items()}
         for g, e in errors.items():

@@ -192,10 +192,11 @@ def test_other_layers_use_only_the_model_contract(path):
     """Every ``model.x`` (also ``nominal.x``, ``fine.x``, ``twin.x``) outside ccrlib.model is a contract
     name; only the modules that need a ChainModel's structure use its documented extras."""
     tree = ast.parse(path.read_text())
-    from ccrlib.model.contract import DisplacementDrivenContract
+    from ccrlib.model.contract import CompiledContract, DisplacementDrivenContract
 
     chain = tuple(_module(path)[:2]) in CHAIN_MODEL_USERS or _module(path)[0] != "solve"
-    allowed = (_contract_names() if chain else _names(StaticModel)) | _names(DisplacementDrivenContract)
+    allowed = (_contract_names() if chain else _names(StaticModel)) | _names(DisplacementDrivenContract) \
+        | _names(CompiledContract)
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
                 and node.value.id in ("model", "nominal", "fine", "twin"):

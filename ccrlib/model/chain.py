@@ -26,6 +26,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .bases import SegmentedBasis, StrainBasis
@@ -74,6 +75,18 @@ def _pose(rotation, position, rotation_vector=None) -> torch.Tensor:
         g[:3, :3] = torch.tensor(rotation, dtype=_F64)
     g[:3, 3] = torch.tensor(position, dtype=_F64)
     return g
+
+
+def _all_finite(x: torch.Tensor) -> bool:
+    """Whether every entry of x is finite; in NumPy for a few numbers on the CPU (a tenth of torch's
+    cost, which a single solve pays several times), with torch for the rest and for the tensors
+    NumPy cannot see (those of torch.func transforms)."""
+    if x.numel() <= 256 and x.device.type == "cpu":
+        try:
+            return bool(np.isfinite(x.detach().numpy()).all())
+        except RuntimeError:
+            pass
+    return bool(torch.isfinite(x).all())
 
 
 def _is_identity(g: torch.Tensor) -> bool:
@@ -228,6 +241,9 @@ class ChainModel:
         self.fast_single_input = True      # traced single-input path of residual() and the solvers
         self._traces: dict = {}
         self._plans: dict = {}
+        self.compiled = None               # the compiled statics of single inputs, once prepare() made them
+        self._compiled_index: dict = {}
+        self._no_lam = np.zeros(self.n_c)
 
     def __repr__(self) -> str:
         return (f"ChainModel({self.name!r}, n={self.n}, n_c={self.n_c}, n_u={self.n_u}, rods={list(self.rod_names)})")
@@ -261,7 +277,7 @@ class ChainModel:
         or inf, and for a complex or boolean array (whose imaginary part or truth value would be
         silently read as a number); a TypeError for what is not an array of numbers (None, strings)."""
         if type(x) is torch.Tensor and x.dtype == _F64 and x.ndim and x.shape[-1] == size:
-            if not torch.isfinite(x).all():      # the common case, float64 tensors: only this check
+            if not _all_finite(x):      # the common case, float64 tensors: only this check
                 raise ValueError(f"{name} contains NaN or infinite values")
             return x
         dtype = getattr(x, "dtype", None)
@@ -734,6 +750,34 @@ class ChainModel:
         return self.evaluate(q, u).residual
 
     # -- single-input fast path -----------------------------------------------------------------
+    def prepare(self, backend: str = "auto", max_size: int | None = None) -> str:
+        """Compile this model's statics for single inputs (:mod:`ccrlib.model.compiled`): from then on,
+        ``evaluate`` of one input without autograd (its residual, reactions, markers and KKT Jacobians)
+        runs the generated C instead of torch, with the same values to rounding. The build is cached on
+        disk by the description, so a second process loads it in milliseconds; the first build takes
+        seconds (the paper's platform: about 50 s on 2 cores, most of it the C compiler on the Jacobian).
+        Returns what was done, in one line; a description too large to pay keeps the torch path
+        (the line says so). ``backend`` ("auto", "c" or "vm") and ``max_size`` (default
+        ``compiled.MAX_SIZE``; None in the call to compile_model means no limit, here the default):
+        see :func:`~ccrlib.model.compiled.compile_model`.
+        """
+        from .compiled import MAX_SIZE, compile_model, status
+        self.compiled = compile_model(self, backend, MAX_SIZE if max_size is None else max_size)
+        self._compiled_index = {}
+        return status(self)
+
+    def _compiled_evaluation(self, layout, q: torch.Tensor, u: torch.Tensor, lam=None) -> torch.Tensor:
+        """The flat evaluation (1, width) of ``layout`` at one input, from the compiled statics."""
+        c = self.compiled
+        key = (tuple(layout), lam is not None)
+        index = self._compiled_index.get(key)
+        if index is None:
+            where = c.fields(lam is not None)
+            index = self._compiled_index[key] = np.concatenate([np.arange(c.size)[where[name]]
+                                                                for name, _ in layout])
+        lam_in = lam[0].numpy() if lam is not None else self._no_lam
+        return torch.from_numpy(c.evaluation(q[0].numpy(), u[0].numpy(), lam_in)[index])[None]
+
     def _single(self, *xs) -> bool:
         """Whether the traced single-input path applies: one input, no autograd wanted."""
         return self.fast_single_input and xs[0].ndim <= 2 and xs[0].shape[0:1] in ((1,), (self.n,)) \
@@ -828,7 +872,10 @@ class ChainModel:
         else:
             grad = torch.is_grad_enabled() and any(x.requires_grad for x in flat)
             if B == 1 and self.fast_single_input and not grad:
-                out = self.traced(trace_key, fn, *flat)
+                if self.compiled is not None:
+                    out = self._compiled_evaluation(layout, *flat)
+                else:
+                    out = self.traced(trace_key, fn, *flat)
             elif B > self.batch_block:
                 c = self.batch_block
                 out = torch.cat([fn(*(x[i:i + c] for x in flat)) for i in range(0, B, c)])
@@ -907,6 +954,14 @@ class ChainModel:
         N = n + nc
         layout = self._layout(has_lam, multipliers, with_A, markers)
         q, u = flat[0].detach(), flat[1].detach()
+        if len(q) == 1 and self.compiled is not None and self.fast_single_input:
+            out = self._compiled_evaluation(layout, *(x.detach() for x in flat))
+            k = 2 * n + 2 * nc                  # lam: given, or the least-squares one of the layout
+            lam = flat[2].detach() if has_lam else out[:, k:k + nc]
+            _, Jx, Ju = self.compiled.kkt(q[0].numpy(), lam[0].numpy(), u[0].numpy())
+            extra = {"kkt_jacobian": torch.from_numpy(Jx).reshape(*batch, N, N) if kkt_jacobian else None,
+                     "input_jacobian": torch.from_numpy(Ju).reshape(*batch, N, nu) if input_jacobian else None}
+            return self._unpack(out, layout, batch, **extra)
         with torch.no_grad():
             if has_lam:
                 lam = flat[2].detach()

@@ -23,7 +23,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import torch
 
-__all__ = ["StaticModel", "Evaluation", "DisplacementDrivenContract"]
+__all__ = ["StaticModel", "Evaluation", "DisplacementDrivenContract", "CompiledContract"]
 
 
 @dataclass
@@ -136,3 +136,17 @@ class DisplacementDrivenContract(Protocol):
 
     def tension_inputs(self, u: torch.Tensor, tensions: torch.Tensor) -> torch.Tensor:
         """The twin's inputs for u and the stroke tendons' tensions [N]."""
+
+
+@runtime_checkable
+class CompiledContract(Protocol):
+    """What the single-input solvers may use of a model whose statics are compiled
+    (:meth:`ccrlib.model.chain.ChainModel.prepare`), an optional extension of :class:`StaticModel`.
+
+    Attributes:
+        compiled: None (not prepared), or a :class:`ccrlib.model.compiled.CompiledModel`: the
+            model's evaluation and KKT Jacobians of one input as NumPy functions, equal to
+            ``evaluate``'s to rounding. A model without the attribute counts as not prepared.
+    """
+
+    compiled: Any

@@ -50,6 +50,13 @@ def warn_out_of_range(model, u: torch.Tensor, stacklevel: int = 3) -> None:
         return
     lo, hi, lo_ok, hi_ok = _accepted_range(model.input_ranges)
     flat = u.reshape(-1, model.n_u)
+    if len(flat) == 1 and flat.device.type == "cpu":      # one input: in NumPy, a tenth of torch's cost
+        try:
+            x = flat[0].detach().numpy()
+        except RuntimeError:                               # a tensor of torch.func: torch below
+            x = None
+        if x is not None and not ((x < lo_ok.numpy()) | (x > hi_ok.numpy())).any():
+            return
     low, high = (flat[0], flat[0]) if len(flat) == 1 else flat.aminmax(dim=0)
     out = (low < lo_ok) | (high > hi_ok)
     if bool(out.any()):

@@ -14,6 +14,7 @@ import warnings
 import weakref
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .guesses import initial_guess
@@ -125,11 +126,19 @@ def _table_nodes(model) -> torch.Tensor:
 def _jacobian_table(model, ref: ReferenceEquilibrium, h: float = 1e-7) -> torch.Tensor:
     """KKT Jacobians at the equilibria of the table's nodes, (3^n_u, N, N), N = n + n_c.
 
+    With compiled statics (``model.prepare()``), the exact Jacobians of the compiled model at
+    equilibria found by its exact Newton, node by node (some 50 ms for the paper's 81 nodes);
+    otherwise, as follows.
+
     The equilibria come from the first-order prediction refined with J_0 (exact Newton for any that
     contract slowly). The q-columns are forward differences of one batched KKT evaluation (about
     1e-8 relative error, far below the interpolation error of 1e-5, and a fraction of the cost of
     autograd Jacobians); the lambda-columns are exact: d/dlambda [-f - A^T lambda; e] = [-A^T; 0].
     """
+    if getattr(model, "compiled", None) is not None:
+        table = _compiled_jacobian_table(model, ref)
+        if table is not None:
+            return table
     n, nc = model.n, model.n_c
     u = _table_nodes(model)
     B = len(u)
@@ -158,6 +167,31 @@ def _jacobian_table(model, ref: ReferenceEquilibrium, h: float = 1e-7) -> torch.
     J[:, :, :n] = dq.transpose(-1, -2)
     J[:, :n, n:] = -ev.A.transpose(-1, -2)
     return J
+
+
+def _compiled_jacobian_table(model, ref: ReferenceEquilibrium, tol: float = 1e-12, max_iter: int = 30):
+    """The table from the compiled model (exact Newton from the first-order prediction of each node,
+    exact Jacobians at the equilibria); None if a node does not converge (the torch path then builds it)."""
+    import scipy.linalg  # here: importing it costs 50 ms, which a model that is not prepared need not pay
+    c, n = model.compiled, model.n
+    lu0 = scipy.linalg.lu_factor(ref.jacobian.numpy())
+    x0, u0 = ref.x.numpy(), ref.u.numpy()
+    F0 = c.kkt(x0[:n], x0[n:], u0)[0]
+    out = []
+    for u in _table_nodes(model).numpy():
+        F, J, _ = c.kkt(x0[:n], x0[n:], u)
+        x = x0 - scipy.linalg.lu_solve(lu0, F - F0)        # the first-order prediction: J0 dx = -(F(u) - F(u0))
+        for _ in range(max_iter):
+            F, J, _ = c.kkt(x[:n], x[n:], u)
+            if not np.linalg.norm(F) > tol:
+                break
+            x = x - np.linalg.solve(J, F)
+        else:
+            return None
+        if not np.isfinite(J).all():
+            return None
+        out.append(J)
+    return torch.from_numpy(np.stack(out))
 
 
 def jacobian_model(model, u: torch.Tensor) -> torch.Tensor | None:

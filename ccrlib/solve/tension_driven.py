@@ -26,6 +26,7 @@ from .kkt import (
     residual_norms,
     simplified_newton,
 )
+from .single_input import solve_single_compiled
 from .solution import EquilibriumSolution
 
 __all__ = ["solve_tension_driven", "check_start"]
@@ -94,6 +95,10 @@ def solve_tension_driven(model, u, q0=None, tol: float = 1e-10, max_iter: int = 
         return EquilibriumSolution(u.new_empty((*batch, n)), u.new_empty((*batch, nc)),
                                    torch.zeros(batch, dtype=torch.bool), u.new_empty(batch), u.new_empty(batch),
                                    torch.zeros(batch, dtype=torch.long), u)
+    if B == 1 and getattr(model, "compiled", None) is not None:    # model.prepare(): NumPy and compiled C
+        sol = solve_single_compiled(model, u, q0, tol, max_iter)
+        if sol is not None:
+            return sol
     bar = tqdm(total=B, desc="equilibria", unit="input", disable=not progress, leave=False)
     newton_tol = 0.1 * tol      # on the KKT norm, which bounds both ||E_phys|| and ||e||
     ref = reference_equilibrium(model)
