@@ -458,6 +458,9 @@ class ChainModel:
         M = len(self.marker_names)
         if q.numel() == 0:
             return q.new_empty((*q.shape[:-1], M, 3))
+        if M and self._single(q) and self.compiled is not None:
+            return torch.from_numpy(self.compiled.marker_kinematics(q.reshape(self.n).numpy())[0]).reshape(
+                *q.shape[:-1], M, 3)
         if M and self._single(q):
             return self.traced("markers", self._marker_block, q.reshape(1, self.n)).reshape(*q.shape[:-1], M, 3)
         return self._marker_block(q)
@@ -481,6 +484,9 @@ class ChainModel:
         M = len(self.marker_names)
         if q.numel() == 0 or not M:
             return q.new_empty((*q.shape[:-1], M, 3)), q.new_empty((*q.shape[:-1], M, 3, self.n))
+        if self._single(q) and self.compiled is not None:
+            p, J = (torch.from_numpy(x) for x in self.compiled.marker_kinematics(q.reshape(self.n).numpy()))
+            return p.reshape(*q.shape[:-1], M, 3), J.reshape(*q.shape[:-1], M, 3, self.n)
         if self._single(q):
             flat = self.traced("marker-kinematics", self._marker_kinematics_flat, q.reshape(1, self.n))
             p, J = flat[0, :3 * M], flat[0, 3 * M:]

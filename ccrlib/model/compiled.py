@@ -61,7 +61,7 @@ MAX_SIZE = 400_000            # estimated scalar operations of a recording above
 #: Compile flags per function. The evaluation is called several times a solve: -O2 halves its time
 #: (paper's platform: 14 against 31 us; 10 s to compile). The KKT Jacobian is ten times larger, -O2
 #: took four times as long to compile it for 10 % less run time.
-CODE_FLAGS = {"ccr_evaluation": ("-O2", "-fPIC"), "ccr_kkt": ("-O1", "-fPIC")}
+CODE_FLAGS = {"ccr_evaluation": ("-O2", "-fPIC"), "ccr_kkt": ("-O1", "-fPIC"), "ccr_markers": ("-O2", "-fPIC")}
 _CACHE_VERSION = b"1"         # bump when the construction changes in a way the key does not see
 _status: dict = {}            # description -> why the last compile_model declined, or what it built
 
@@ -354,8 +354,9 @@ def _cholesky_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _symbolic(model, graph_module):
-    """CasADi functions ``evaluation(q, u, lam) -> [E_phys; e; F(lam); lam_ls; F(lam_ls); A; markers]`` and
-    ``kkt(q, lam, u) -> [F; dF/d[q; lam]; dF/du]`` (F the KKT residual, Jacobians column-major)."""
+    """CasADi functions ``evaluation(q, u, lam) -> [E_phys; e; F(lam); lam_ls; F(lam_ls); A; markers]``,
+    ``kkt(q, lam, u) -> [F; dF/d[q; lam]; dF/du]`` (F the KKT residual, Jacobians column-major) and
+    ``markers(q) -> [p; dp/dq]`` (dp/dq (3M, n) row-major)."""
     ca = _casadi()
     n, nc, nu, M = model.n, model.n_c, model.n_u, len(model.marker_names)
     q, lam, u = ca.SX.sym("q", n), ca.SX.sym("lam", nc), ca.SX.sym("u", nu)
@@ -377,8 +378,10 @@ def _symbolic(model, graph_module):
     x = ca.vertcat(q, lam)
     kkt = ca.Function("ccr_kkt", [q, lam, u], [ca.vertcat(F, ca.vec(ca.densify(ca.jacobian(F, x))),
                                                              ca.vec(ca.densify(ca.jacobian(F, u))))])
-    del M
-    return evaluation, kkt
+    # The markers depend on q alone: their function holds only the kinematics they need.
+    P = sx(markers) if M else ca.SX(0, 1)
+    marker_kinematics = ca.Function("ccr_markers", [q], [ca.vertcat(P, ca.vec(ca.densify(ca.jacobian(P, q)).T))])
+    return evaluation, kkt, marker_kinematics
 
 
 def _source_digest() -> bytes:
@@ -462,6 +465,7 @@ class CompiledModel:
     backend: str
     evaluation_fn: object
     kkt_fn: object
+    markers_fn: object
     build_s: float
 
     def evaluation(self, q: np.ndarray, u: np.ndarray, lam: np.ndarray) -> np.ndarray:
@@ -473,6 +477,12 @@ class CompiledModel:
         N = self.n + self.n_c
         out = np.asarray(self.kkt_fn(q, lam, u)).ravel()
         return out[:N], out[N:N + N * N].reshape(N, N, order="F"), out[N + N * N:].reshape(N, self.n_u, order="F")
+
+    def marker_kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The markers (M, 3) [m] and d(markers)/dq (M, 3, n) at q (n,)."""
+        M = self.n_markers
+        out = np.asarray(self.markers_fn(q)).ravel()
+        return out[:3 * M].reshape(M, 3), out[3 * M:].reshape(M, 3, self.n)
 
     @property
     def size(self) -> int:
@@ -532,7 +542,7 @@ def compile_model(model, backend: str = "auto", max_size: int | None = MAX_SIZE)
         _status[model.description] = declined.read_text().strip()
         return None
     if cc is not None:      # the libraries may be cached: then nothing is recorded or generated
-        stems = [_stem(name, key) for name in ("ccr_evaluation", "ccr_kkt")]
+        stems = [_stem(name, key) for name in ("ccr_evaluation", "ccr_kkt", "ccr_markers")]
         if all((folder / f"{s}.c").exists() for s in stems):
             libs = [_build_c_cached(folder / f"{s}.c", key, cc, version) for s in stems]
             functions = _c_functions(model, libs)
@@ -558,8 +568,8 @@ def compile_model(model, backend: str = "auto", max_size: int | None = MAX_SIZE)
         if functions is None:
             functions, backend_used = list(symbolic), "vm"
     backend_used = "c" if cc is not None and problem is None else "vm"
-    compiled = CompiledModel(model.n, model.n_c, model.n_u, len(model.marker_names), backend_used, functions[0],
-                             functions[1], time.perf_counter() - t0)
+    compiled = CompiledModel(model.n, model.n_c, model.n_u, len(model.marker_names), backend_used, *functions,
+                             time.perf_counter() - t0)
     where = "generated C" if backend_used == "c" else f"CasADi's VM ({problem})"
     _status[model.description] = f"compiled ({where}) in {compiled.build_s:.1f} s"
     return compiled
@@ -574,7 +584,8 @@ def _c_functions(model, libraries: list[Path]) -> list[_CFunction]:
     n, nc, nu, M = model.n, model.n_c, model.n_u, len(model.marker_names)
     N = n + nc
     return [_CFunction(libraries[0], "ccr_evaluation", (n, nu, nc), 3 * N + nc + nc * n + 3 * M),
-            _CFunction(libraries[1], "ccr_kkt", (n, nc, nu), N + N * N + N * nu)]
+            _CFunction(libraries[1], "ccr_kkt", (n, nc, nu), N + N * N + N * nu),
+            _CFunction(libraries[2], "ccr_markers", (n,), 3 * M * (1 + n))]
 
 
 def _stem(name: str, key: bytes) -> str:

@@ -1,7 +1,7 @@
 """The compiled statics (``ccrlib.model.compiled``, ``ChainModel.prepare``) against the torch path.
 
 The torch model is the reference: the compiled functions must give its residuals, reactions,
-constraint Jacobian, markers and KKT Jacobians (in [q; lam] and in u) to 1e-12 relative to each
+constraint Jacobian, markers and their Jacobian, and KKT Jacobians (in [q; lam] and in u) to 1e-12 relative to each
 quantity's magnitude, at random states of every shipped platform, and the solvers must find the
 same equilibria with them. The CasADi VM evaluates the very expressions the C code is generated
 from, so the agreement tests run on it (no compile time); one test builds the C of the smallest
@@ -67,6 +67,11 @@ def test_every_field_and_jacobian_agrees_with_torch(pair):
             for field in ("E_phys", "e", "kkt", "lam", "A", "markers", "kkt_jacobian", "input_jacobian"):
                 if getattr(ref, field) is not None:
                     _assert_close(getattr(got, field), getattr(ref, field), f"{reference.name} {field}")
+        # The markers and their Jacobian (the inverse statics' kinematics).
+        if reference.marker_names:
+            for got, ref in zip(prepared.marker_kinematics(q[0]), reference.marker_kinematics(q[0])):
+                _assert_close(got, ref, f"{reference.name} marker kinematics")
+            _assert_close(prepared.markers(q), reference.markers(q), f"{reference.name} markers")
         # Without Jacobians (the single-input fast path of the solvers), and the residual.
         _assert_close(prepared.evaluate(q, u, lam).kkt, reference.evaluate(q, u, lam).kkt, "kkt (no Jacobian)")
         _assert_close(prepared.residual(q, u), reference.residual(q, u), "residual")
