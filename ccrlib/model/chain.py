@@ -757,9 +757,11 @@ class ChainModel:
 
     # -- single-input fast path -----------------------------------------------------------------
     def prepare(self, backend: str = "auto", max_size: int | None = None) -> str:
-        """Compile this model's statics for single inputs (:mod:`ccrlib.model.compiled`): from then on,
-        ``evaluate`` of one input without autograd (its residual, reactions, markers and KKT Jacobians)
-        runs the generated C instead of torch, with the same values to rounding. The build is cached on
+        """Compile this model's statics (:mod:`ccrlib.model.compiled`): from then on, ``evaluate``
+        without autograd (residual, reactions, constraint Jacobian, markers and KKT Jacobians, of one
+        input or a batch) and the marker kinematics of one input run generated C instead of torch,
+        with the same values to rounding, and solves of one input take a NumPy path around it
+        (:mod:`ccrlib.solve.single_input`). The build is cached on
         disk by the description, so a second process loads it in milliseconds; the first build takes
         seconds (the paper's platform: about 50 s on 2 cores, most of it the C compiler on the Jacobian).
         Returns what was done, in one line; a description too large to pay keeps the torch path
@@ -772,8 +774,13 @@ class ChainModel:
         self._compiled_index = {}
         return status(self)
 
+    def _use_compiled(self, B: int) -> bool:
+        """Whether an evaluation of B inputs runs the compiled statics: always with generated C; one
+        input at a time on CasADi's VM (its batches go row by row in Python: torch's are faster)."""
+        return self.compiled is not None and self.fast_single_input and (B == 1 or self.compiled.backend == "c")
+
     def _compiled_evaluation(self, layout, q: torch.Tensor, u: torch.Tensor, lam=None) -> torch.Tensor:
-        """The flat evaluation (1, width) of ``layout`` at one input, from the compiled statics."""
+        """The flat evaluation (B, width) of ``layout`` at flat inputs, from the compiled statics."""
         c = self.compiled
         key = (tuple(layout), lam is not None)
         index = self._compiled_index.get(key)
@@ -781,8 +788,11 @@ class ChainModel:
             where = c.fields(lam is not None)
             index = self._compiled_index[key] = np.concatenate([np.arange(c.size)[where[name]]
                                                                 for name, _ in layout])
-        lam_in = lam[0].numpy() if lam is not None else self._no_lam
-        return torch.from_numpy(c.evaluation(q[0].numpy(), u[0].numpy(), lam_in)[index])[None]
+        if len(q) == 1:
+            lam_in = lam[0].numpy() if lam is not None else self._no_lam
+            return torch.from_numpy(c.evaluation(q[0].numpy(), u[0].numpy(), lam_in)[index])[None]
+        lam_in = lam.numpy() if lam is not None else np.zeros((len(q), self.n_c))
+        return torch.from_numpy(c.evaluation_batch(q.numpy(), u.numpy(), lam_in)[:, index])
 
     def _single(self, *xs) -> bool:
         """Whether the traced single-input path applies: one input, no autograd wanted."""
@@ -877,11 +887,12 @@ class ChainModel:
                                                  kkt_jacobian, input_jacobian, markers)
         else:
             grad = torch.is_grad_enabled() and any(x.requires_grad for x in flat)
-            if B == 1 and self.fast_single_input and not grad:
-                if self.compiled is not None:
-                    out = self._compiled_evaluation(layout, *flat)
-                else:
-                    out = self.traced(trace_key, fn, *flat)
+            if self._use_compiled(B) and not grad:
+                c = self.batch_block
+                out = torch.cat([self._compiled_evaluation(layout, *(x[i:i + c].contiguous() for x in flat))
+                                 for i in range(0, B, c)])
+            elif B == 1 and self.fast_single_input and not grad:
+                out = self.traced(trace_key, fn, *flat)
             elif B > self.batch_block:
                 c = self.batch_block
                 out = torch.cat([fn(*(x[i:i + c] for x in flat)) for i in range(0, B, c)])
@@ -960,13 +971,19 @@ class ChainModel:
         N = n + nc
         layout = self._layout(has_lam, multipliers, with_A, markers)
         q, u = flat[0].detach(), flat[1].detach()
-        if len(q) == 1 and self.compiled is not None and self.fast_single_input:
-            out = self._compiled_evaluation(layout, *(x.detach() for x in flat))
+        if self._use_compiled(len(q)) and len(q) <= self.batch_block:
+            flat = [x.detach().contiguous() for x in flat]
+            out = self._compiled_evaluation(layout, *flat)
             k = 2 * n + 2 * nc                  # lam: given, or the least-squares one of the layout
-            lam = flat[2].detach() if has_lam else out[:, k:k + nc]
-            _, Jx, Ju = self.compiled.kkt(q[0].numpy(), lam[0].numpy(), u[0].numpy())
-            extra = {"kkt_jacobian": torch.from_numpy(Jx).reshape(*batch, N, N) if kkt_jacobian else None,
-                     "input_jacobian": torch.from_numpy(Ju).reshape(*batch, N, nu) if input_jacobian else None}
+            lam = flat[2] if has_lam else out[:, k:k + nc].contiguous()
+            if len(q) == 1:
+                _, Jx, Ju = self.compiled.kkt(q[0].numpy(), lam[0].numpy(), u[0].numpy())
+            else:
+                _, Jx, Ju = self.compiled.kkt_batch(flat[0].numpy(), lam.numpy(), flat[1].numpy())
+            extra = {"kkt_jacobian": torch.from_numpy(np.ascontiguousarray(Jx)).reshape(*batch, N, N)
+                     if kkt_jacobian else None,
+                     "input_jacobian": torch.from_numpy(np.ascontiguousarray(Ju)).reshape(*batch, N, nu)
+                     if input_jacobian else None}
             return self._unpack(out, layout, batch, **extra)
         with torch.no_grad():
             if has_lam:

@@ -403,8 +403,40 @@ def _build_c(function, key: bytes, cc: list[str], version: str) -> Path:
         cg.add(function)
         with tempfile.TemporaryDirectory(dir=folder) as tmp:     # generated aside, then renamed: atomic
             cg.generate(tmp + os.sep)
+            with open(Path(tmp) / source.name, "a") as f:
+                f.write(_batch_loop(function))
             os.replace(Path(tmp) / source.name, source)
     return build_library(name, source, cc, version, CODE_FLAGS[name], key=(_CACHE_VERSION, key))
+
+
+def _batch_loop(function) -> str:
+    """C source of ``<name>_batch(B, inputs, output)``: the function over B rows in one call. Its
+    inputs are (B, size) row-major arrays, its output (B, size_out); the work arrays are static (a
+    library's function must not run in two threads at once, as ``_CFunction`` says)."""
+    name = function.name()
+    n_in = function.n_in()
+    sizes = ", ".join(str(function.numel_in(k)) for k in range(n_in))
+    sz_arg, sz_res = max(function.sz_arg(), n_in), max(function.sz_res(), 1)
+    return f"""
+/* ccrlib: {name} over a batch of rows. */
+static const casadi_real* {name}_batch_arg[{sz_arg}];
+static casadi_real* {name}_batch_res[{sz_res}];
+static casadi_int {name}_batch_iw[{max(function.sz_iw(), 1)}];
+static casadi_real {name}_batch_w[{max(function.sz_w(), 1)}];
+CASADI_SYMBOL_EXPORT int {name}_batch(long long B, const casadi_real* const* in, casadi_real* out) {{
+  static const long long size_in[{n_in}] = {{{sizes}}};
+  long long b;
+  int k;
+  for (k = 0; k < {sz_arg}; ++k) {name}_batch_arg[k] = 0;
+  for (k = 0; k < {sz_res}; ++k) {name}_batch_res[k] = 0;
+  for (b = 0; b < B; ++b) {{
+    for (k = 0; k < {n_in}; ++k) {name}_batch_arg[k] = in[k] + b * size_in[k];
+    {name}_batch_res[0] = out + b * {function.numel_out(0)};
+    if ({name}({name}_batch_arg, {name}_batch_res, {name}_batch_iw, {name}_batch_w, 0)) return 1;
+  }}
+  return 0;
+}}
+"""
 
 
 class _CFunction:
@@ -440,12 +472,26 @@ class _CFunction:
         self._call = functools.partial(self._f, self._arg, self._res, self._iw.ctypes.data_as(ctypes.c_void_p),
                                        self._w.ctypes.data_as(ptr), ctypes.c_int(0))
 
+        self._batch = getattr(self.library, f"{name}_batch")
+        self._batch.restype = ctypes.c_int
+        self._batch.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p]
+
     def __call__(self, *xs: np.ndarray) -> np.ndarray:
         for buf, x in zip(self.inputs, xs):
             buf[...] = x
         if self._call():
             raise RuntimeError("the compiled model's function failed")
         return self.output.copy()
+
+    def batch(self, *xs: np.ndarray) -> np.ndarray:
+        """The function of each row: inputs (B, size_k) -> (B, size_out), in one call."""
+        xs = [np.ascontiguousarray(x, dtype=np.float64) for x in xs]
+        B = len(xs[0])
+        out = np.empty((B, len(self.output)))
+        ptrs = (ctypes.c_void_p * len(xs))(*(x.ctypes.data for x in xs))
+        if B and self._batch(B, ptrs, out.ctypes.data):
+            raise RuntimeError("the compiled model's function failed")
+        return out
 
 
 @dataclass
@@ -471,6 +517,17 @@ class CompiledModel:
     def evaluation(self, q: np.ndarray, u: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """The flat evaluation at q (n,), u (n_u,), lam (n_c,) (see the class)."""
         return np.asarray(self.evaluation_fn(q, u, lam)).ravel()
+
+    def evaluation_batch(self, q: np.ndarray, u: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """``evaluation`` of each row: q (B, n), u (B, n_u), lam (B, n_c) -> (B, size)."""
+        return _batch(self.evaluation_fn, q, u, lam)
+
+    def kkt_batch(self, q: np.ndarray, lam: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``kkt`` of each row: F (B, N), dF/d[q; lam] (B, N, N), dF/du (B, N, n_u)."""
+        N, B = self.n + self.n_c, len(q)
+        out = _batch(self.kkt_fn, q, lam, u)
+        return (out[:, :N], out[:, N:N + N * N].reshape(B, N, N).transpose(0, 2, 1),
+                out[:, N + N * N:].reshape(B, self.n_u, N).transpose(0, 2, 1))
 
     def kkt(self, q: np.ndarray, lam: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """F (N,), dF/d[q; lam] (N, N), dF/du (N, n_u)."""
@@ -499,6 +556,14 @@ class CompiledModel:
         return {"E_phys": slice(at[0], at[1]), "e": slice(at[1], at[2]),
                 "kkt": slice(at[2], at[3]) if given_lam else slice(at[4], at[5]),
                 "lam": slice(at[3], at[4]), "A": slice(at[5], at[6]), "markers": slice(at[6], at[7])}
+
+
+def _batch(function, *xs: np.ndarray) -> np.ndarray:
+    """A function of each row of xs: the library's batch loop, or row by row (CasADi's VM)."""
+    if isinstance(function, _CFunction):
+        return function.batch(*xs)
+    return np.stack([np.asarray(function(*row)).ravel() for row in zip(*xs)]) if len(xs[0]) else \
+        np.empty((0, function.numel_out(0)))
 
 
 def status(model) -> str:

@@ -78,7 +78,8 @@ def test_every_field_and_jacobian_agrees_with_torch(pair):
 
 
 def test_batches_and_autograd_keep_the_torch_path(pair):
-    """The compiled functions serve single inputs without autograd; the rest is torch's, unchanged."""
+    """On CasADi's VM the compiled functions serve single inputs without autograd; batches and
+    autograd are torch's, unchanged (generated C serves batches too: the C test below)."""
     reference, prepared = pair
     q, lam, u = next(_random_states(reference, seed=3))
     qb = torch.cat([q, 1.1 * q])
@@ -114,6 +115,23 @@ def test_the_c_build_agrees_with_the_vm_and_is_cached(tmp_path, monkeypatch):
         assert np.abs(a - b).max() <= REL * np.abs(b).max()
         for x, y in zip(c.kkt(args[0], args[2], args[1]), vm.kkt(args[0], args[2], args[1])):
             assert np.abs(x - y).max() <= REL * max(np.abs(y).max(), 1e-300)
+    # Batches: the library's loop over rows gives each row's single evaluation, and torch's values.
+    rows = list(_random_states(model, k=4, seed=6))
+    q, lam, u = (torch.cat(x) for x in zip(*rows))
+    args = (q.numpy(), u.numpy(), lam.numpy())
+    batch = c.evaluation_batch(*args)
+    assert np.array_equal(batch, np.stack([c.evaluation(*(a[i] for a in args)) for i in range(len(q))]))
+    F, J, Ju = c.kkt_batch(args[0], args[2], args[1])
+    for i in range(len(q)):
+        for x, y in zip((F[i], J[i], Ju[i]), c.kkt(args[0][i], args[2][i], args[1][i])):
+            assert np.array_equal(x, y)
+    reference = _statics("tdcr_mocap")
+    model.compiled = c
+    for kw in ({}, {"kkt_jacobian": True, "input_jacobian": True}):
+        got, ref = model.evaluate(q, u, lam, **kw), reference.evaluate(q, u, lam, **kw)
+        for field in ("E_phys", "e", "kkt", "kkt_jacobian", "input_jacobian"):
+            if getattr(ref, field) is not None:
+                _assert_close(getattr(got, field), getattr(ref, field), f"batch {field}")
     sources = sorted((tmp_path / "exact").glob("*.c"))
     stamps = [p.stat().st_mtime_ns for p in sources]
     again = compile_model(model, "c")        # from the cache: nothing is generated again
