@@ -191,12 +191,14 @@ def solve_inputs(model, target: dict, bounds=None, net=None, refine: bool = True
             r = ((m - torch.nan_to_num(pp)) * mm[..., None]).reshape(len(q), -1)
             return r, Jq.reshape(len(q), 3 * M, model.n) * mm.repeat_interleave(3, -1)[..., None]
 
+        last = {"sol": None}            # the exact stage's last solve: the final check reuses it at the same u
+
         def exact(pp, mm):
             state = {"sol": None}
 
             def fun_and_jac(u):
                 sol = solve_equilibrium(model, u, q0=state["sol"], warn=False)      # warm after the first
-                state["sol"] = sol
+                state["sol"] = last["sol"] = sol
                 r, Jq = kinematics(sol.q, pp, mm)
                 return r, Jq @ equilibrium_sensitivity(model, sol, jacobian="table")
             return fun_and_jac
@@ -227,7 +229,9 @@ def solve_inputs(model, target: dict, bounds=None, net=None, refine: bool = True
         if net is not None and refine:
             u, _, done, it2 = _lm(exact(p, mask), u, lo.expand(T, nu), hi.expand(T, nu), max_iter, tol)
             iters = iters + it2
-        sol = solve_equilibrium(model, u, warn=False)
+        sol = last["sol"]
+        if sol is None or not (sol.u.shape == u.shape and torch.equal(sol.u, u) and bool(sol.converged.all())):
+            sol = solve_equilibrium(model, u, warn=False)
         m = model.markers(sol.q).detach()
         d = torch.linalg.vector_norm(m - torch.nan_to_num(p), dim=-1) * mask                   # (T, M)
         rms = torch.sqrt((d ** 2).sum(-1) / mask.sum(-1))
