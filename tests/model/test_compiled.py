@@ -92,13 +92,22 @@ def test_batches_and_autograd_keep_the_torch_path(pair):
 
 
 def test_solves_find_the_torch_equilibria():
+    """Single (cold and warm) and batched solves of the paper's platform on its generated C (the
+    machine's cache, as a user's ``prepare()``; the VM where there is no compiler)."""
     reference, prepared = _statics("paper_ccr"), _statics("paper_ccr")
-    assert "compiled" in prepared.prepare("vm")
-    for u in ([2.0, 1.0, 3.0, 0.5], [0.0, 4.0, 0.0, 2.0]):
-        u = torch.tensor(u, dtype=F64)
+    assert prepared.prepare().startswith("compiled")
+    U = torch.tensor([[2.0, 1.0, 3.0, 0.5], [0.0, 4.0, 0.0, 2.0], [-5.0, 5.0, -4.0, 3.0]], dtype=F64)
+    for u in U:
         a, b = solve_equilibrium(reference, u), solve_equilibrium(prepared, u)
         assert bool(a.converged) and bool(b.converged)
         assert float((a.q - b.q).abs().max()) <= 1e-9 * float(a.q.abs().max())
+        v = u + 0.01
+        a, b = solve_equilibrium(reference, v, q0=a), solve_equilibrium(prepared, v, q0=b)
+        assert bool(a.converged) and bool(b.converged) and b.q.shape == a.q.shape
+        assert float((a.q - b.q).abs().max()) <= 1e-9 * float(a.q.abs().max())
+    a, b = solve_equilibrium(reference, U), solve_equilibrium(prepared, U)
+    assert bool(a.converged.all()) and bool(b.converged.all())
+    assert float((a.q - b.q).abs().max()) <= 1e-9 * float(a.q.abs().max())
 
 
 def test_the_c_build_agrees_with_the_vm_and_is_cached(tmp_path, monkeypatch):
