@@ -24,6 +24,10 @@ this order:
 
 * import: ``import torch`` then ``import ccrlib``: reported as ``import ccrlib`` (torch already
   imported) and as the sum (torch's import included); then ``make_platform()``; 1 thread only;
+* prepare: ``model.prepare()`` on a side that has it (the compiled exact model; ``--no-prepare``
+  skips it), with the libraries already in the disk cache: before the repetitions, one untimed
+  process of the new side builds them if they are not there; Rao's model is prepared too (its
+  description is declined as too large, and the reason printed);
 * first solve: the first ``solve_equilibrium(model, u1)`` of the process, u1 = [1, -2, 3, 0.5] N on
   ``make_platform()``; it includes the model's one-time set-up;
 * paper chain, cold / warm: 50 seeded random inputs over ``model.input_ranges`` (+-5 N), each solved
@@ -74,6 +78,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))     # the benchmarks' shared helpers
+from provenance import cpu_model, describe_new, git  # noqa: E402
+
 MODEL = Path("results/models/pinn_full.pt")
 U1 = [1.0, -2.0, 3.0, 0.5]
 LIMIT = 1.10
@@ -275,30 +282,6 @@ def worker(args) -> None:
 # ---------------------------------------------------------------------------------------------
 # The comparison (main process: no torch, no ccrlib)
 # ---------------------------------------------------------------------------------------------
-
-def git(*args: str, cwd: Path = ROOT) -> str:
-    return subprocess.run(["git", "-C", str(cwd), *args], check=True, capture_output=True, text=True).stdout.strip()
-
-
-def describe_new(tree: Path) -> str:
-    """'<HEAD> (clean)' or '<HEAD> + uncommitted changes' of the tree, or that it is no git tree."""
-    try:
-        head = git("rev-parse", "--short", "HEAD", cwd=tree)
-        dirty = git("--no-optional-locks", "status", "--porcelain", cwd=tree)
-    except subprocess.CalledProcessError:
-        return "(not a git tree)"
-    return f"{head} + uncommitted changes" if dirty else f"{head} (clean)"
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "(unknown CPU)"
-
 
 def torch_version() -> str:
     """torch's version from its metadata (the main process does not import torch)."""

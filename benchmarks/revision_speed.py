@@ -50,6 +50,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))     # the benchmarks' shared helpers
+from provenance import cpu_model, describe_new, git  # noqa: E402
+
 MODEL = Path("results/models/pinn_full.pt")
 U1 = [1.0, -2.0, 3.0, 0.5]
 LIMIT = 1.10
@@ -165,30 +168,6 @@ def worker(args) -> None:
 # ---------------------------------------------------------------------------------------------
 # The comparison (main process: no torch, no ccrlib)
 # ---------------------------------------------------------------------------------------------
-
-def git(*args: str, cwd: Path = ROOT) -> str:
-    return subprocess.run(["git", "-C", str(cwd), *args], check=True, capture_output=True, text=True).stdout.strip()
-
-
-def describe_new(tree: Path) -> str:
-    """'<HEAD> (clean)' or '<HEAD> + uncommitted changes' of the tree, or that it is no git tree."""
-    try:
-        head = git("rev-parse", "--short", "HEAD", cwd=tree)
-        dirty = git("--no-optional-locks", "status", "--porcelain", cwd=tree)
-    except subprocess.CalledProcessError:
-        return "(not a git tree)"
-    return f"{head} + uncommitted changes" if dirty else f"{head} (clean)"
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "(unknown CPU)"
-
 
 def run_side(name: str, tree: Path, models: list[Path], args) -> dict:
     """One repetition of one side in a fresh process; its measurements."""
