@@ -756,7 +756,7 @@ class ChainModel:
         return self.evaluate(q, u).residual
 
     # -- single-input fast path -----------------------------------------------------------------
-    def prepare(self, backend: str = "auto", max_size: int | None = None) -> str:
+    def prepare(self, backend: str = "auto", max_size: int | None = None, max_jacobian_size: int | None = None) -> str:
         """Compile this model's statics (:mod:`ccrlib.model.compiled`): from then on, ``evaluate``
         without autograd (residual, reactions, constraint Jacobian, markers and KKT Jacobians, of one
         input or a batch) and the marker kinematics of one input run generated C instead of torch,
@@ -765,12 +765,13 @@ class ChainModel:
         disk by the description, so a second process loads it in milliseconds; the first build takes
         seconds (the paper's platform: about 50 s on 2 cores, most of it the C compiler on the Jacobian).
         Returns what was done, in one line; a description too large to pay keeps the torch path
-        (the line says so). ``backend`` ("auto", "c" or "vm") and ``max_size`` (default
-        ``compiled.MAX_SIZE``; None in the call to compile_model means no limit, here the default):
-        see :func:`~ccrlib.model.compiled.compile_model`.
+        (the line says so). ``backend`` ("auto", "c" or "vm"), ``max_size`` and ``max_jacobian_size``
+        (defaults ``compiled.MAX_SIZE`` and ``compiled.MAX_JACOBIAN_SIZE``; here None means the
+        default): see :func:`~ccrlib.model.compiled.compile_model`.
         """
-        from .compiled import MAX_SIZE, compile_model, status
-        self.compiled = compile_model(self, backend, MAX_SIZE if max_size is None else max_size)
+        from .compiled import MAX_JACOBIAN_SIZE, MAX_SIZE, compile_model, status
+        self.compiled = compile_model(self, backend, MAX_SIZE if max_size is None else max_size,
+                                      MAX_JACOBIAN_SIZE if max_jacobian_size is None else max_jacobian_size)
         self._compiled_index = {}
         return status(self)
 
@@ -971,7 +972,7 @@ class ChainModel:
         N = n + nc
         layout = self._layout(has_lam, multipliers, with_A, markers)
         q, u = flat[0].detach(), flat[1].detach()
-        if self._use_compiled(len(q)) and len(q) <= self.batch_block:
+        if self._use_compiled(len(q)) and len(q) <= self.batch_block and self.compiled.kkt_fn is not None:
             flat = [x.detach().contiguous() for x in flat]
             out = self._compiled_evaluation(layout, *flat)
             k = 2 * n + 2 * nc                  # lam: given, or the least-squares one of the layout

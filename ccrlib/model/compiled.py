@@ -28,10 +28,14 @@ usually written with. Why not numba or a hand-written extension: either would me
 GVS model a second time, for one robot or with a second interpreter of descriptions.
 
 Limits: the expressions grow with the description, and a large one costs more to build and compile
-than it saves. :func:`compile_model` estimates the size from the recorded graph first and declines
-(``None``, with the reason in :func:`status`) above ``MAX_SIZE`` (about 0.4 M multiply-adds;
-the paper's platform has 66 k and the mocap TDCR 40 k, Rao's 1.5 M). ``tests/model/test_compiled.py``
-checks every shipped platform against torch to 1e-12 relative (Rao's with the limit lifted).
+than it saves. :func:`compile_model` estimates the size from the recorded graph first (scalar
+multiply-adds: the paper's platform 66 k, the mocap TDCR 40 k, Rao's TDCR 1.2 M), declines above
+``MAX_SIZE`` (``None``, the reason in :func:`status`, and cached, so a next process does not record it
+again), and above ``MAX_JACOBIAN_SIZE`` compiles the evaluation and the markers but leaves the KKT
+Jacobians to torch (Rao's: 195 k instructions for its evaluation, 27 s to compile at -O1, 75 us a
+call against 2 ms in torch; its Jacobian would be ten times that). Functions of more than ``LARGE``
+instructions are compiled at -O1. ``tests/model/test_compiled.py`` checks every shipped platform
+against torch to 1e-12 relative, Rao's Jacobians with the limit lifted.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import json
 import math
 import operator
 import os
@@ -54,14 +59,17 @@ from ..builds import build_library, cache_dir, compiler_version, find_compiler
 from ..paths import atomic_write
 from .lie import all_branches
 
-__all__ = ["CompiledModel", "compile_model", "status", "MAX_SIZE", "CODE_FLAGS"]
+__all__ = ["CompiledModel", "compile_model", "status", "MAX_SIZE", "MAX_JACOBIAN_SIZE", "CODE_FLAGS"]
 
 _F64 = torch.float64
-MAX_SIZE = 400_000            # estimated scalar operations of a recording above which compiling does not pay
+MAX_SIZE = 2_000_000          # estimated scalar operations of a recording above which compiling does not pay
+MAX_JACOBIAN_SIZE = 400_000   # ... above which its KKT Jacobian is left to torch (its C would take minutes)
+LARGE = 50_000                # instructions above which a function is compiled at -O1 (compile time)
 #: Compile flags per function. The evaluation is called several times a solve: -O2 halves its time
 #: (paper's platform: 14 against 31 us; 10 s to compile). The KKT Jacobian is ten times larger, -O2
 #: took four times as long to compile it for 10 % less run time.
 CODE_FLAGS = {"ccr_evaluation": ("-O2", "-fPIC"), "ccr_kkt": ("-O1", "-fPIC"), "ccr_markers": ("-O2", "-fPIC")}
+_LARGE_FLAGS = ("-O1", "-fPIC")
 _CACHE_VERSION = b"1"         # bump when the construction changes in a way the key does not see
 _status: dict = {}            # description -> why the last compile_model declined, or what it built
 
@@ -353,7 +361,7 @@ def _cholesky_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
-def _symbolic(model, graph_module):
+def _symbolic(model, graph_module, jacobian: bool = True):
     """CasADi functions ``evaluation(q, u, lam) -> [E_phys; e; F(lam); lam_ls; F(lam_ls); A; markers]``,
     ``kkt(q, lam, u) -> [F; dF/d[q; lam]; dF/du]`` (F the KKT residual, Jacobians column-major) and
     ``markers(q) -> [p; dp/dq]`` (dp/dq (3M, n) row-major)."""
@@ -376,8 +384,10 @@ def _symbolic(model, graph_module):
     evaluation = ca.Function("ccr_evaluation", [q, u, lam], [ca.vertcat(
         sx(np.concatenate([E_phys, e])), F, sx(lam_ls), kkt_of(sx(lam_ls)), sx(np.concatenate([A.ravel(), markers])))])
     x = ca.vertcat(q, lam)
-    kkt = ca.Function("ccr_kkt", [q, lam, u], [ca.vertcat(F, ca.vec(ca.densify(ca.jacobian(F, x))),
-                                                             ca.vec(ca.densify(ca.jacobian(F, u))))])
+    kkt = None
+    if jacobian:
+        kkt = ca.Function("ccr_kkt", [q, lam, u], [ca.vertcat(F, ca.vec(ca.densify(ca.jacobian(F, x))),
+                                                                 ca.vec(ca.densify(ca.jacobian(F, u))))])
     # The markers depend on q alone: their function holds only the kinematics they need.
     P = sx(markers) if M else ca.SX(0, 1)
     marker_kinematics = ca.Function("ccr_markers", [q], [ca.vertcat(P, ca.vec(ca.densify(ca.jacobian(P, q)).T))])
@@ -390,6 +400,11 @@ def _source_digest() -> bytes:
     for path in sorted(Path(__file__).parent.glob("*.py")):
         h.update(path.name.encode() + b"\0" + path.read_bytes())
     return h.digest()
+
+
+def _flags(function) -> tuple[str, ...]:
+    """The compile flags of a function: ``CODE_FLAGS``, or -O1 for a large one."""
+    return _LARGE_FLAGS if function.n_instructions() > LARGE else CODE_FLAGS[function.name()]
 
 
 def _build_c(function, key: bytes, cc: list[str], version: str) -> Path:
@@ -406,7 +421,7 @@ def _build_c(function, key: bytes, cc: list[str], version: str) -> Path:
             with open(Path(tmp) / source.name, "a") as f:
                 f.write(_batch_loop(function))
             os.replace(Path(tmp) / source.name, source)
-    return build_library(name, source, cc, version, CODE_FLAGS[name], key=(_CACHE_VERSION, key))
+    return build_library(name, source, cc, version, _flags(function), key=(_CACHE_VERSION, key))
 
 
 def _batch_loop(function) -> str:
@@ -500,7 +515,8 @@ class CompiledModel:
 
     ``evaluation(q, u, lam)`` -> [E_phys (n); e (n_c); F (N) at lam; lam_ls (n_c); F (N) at lam_ls;
     A (n_c n, row-major); markers (3M)], with F the KKT residual, lam_ls the least-squares
-    reactions and N = n + n_c; ``kkt(q, lam, u)`` -> F, dF/d[q; lam] (N, N), dF/du (N, n_u).
+    reactions and N = n + n_c; ``kkt(q, lam, u)`` -> F, dF/d[q; lam] (N, N), dF/du (N, n_u)
+    (``kkt_fn`` None: not compiled, a description too large for it).
     ``backend``: "c" or "vm"; ``build_s``: seconds it took (about 0 from the cache).
     """
 
@@ -571,13 +587,16 @@ def status(model) -> str:
     return _status.get(model.description, "not compiled in this process")
 
 
-def compile_model(model, backend: str = "auto", max_size: int | None = MAX_SIZE) -> CompiledModel | None:
+def compile_model(model, backend: str = "auto", max_size: int | None = MAX_SIZE,
+                  max_jacobian_size: int | None = MAX_JACOBIAN_SIZE) -> CompiledModel | None:
     """The compiled statics of a :class:`~ccrlib.model.chain.ChainModel`, or None (why: :func:`status`).
 
     ``backend``: "c" (generated C, built with the machine's compiler and cached on disk; a
     RuntimeError if that fails), "vm" (CasADi's virtual machine: no compiler), "auto" (C where a
     compiler is found, else the VM). ``max_size``: decline descriptions whose recording has more
-    estimated scalar operations (None: no limit). Returns None, too, when CasADi is not installed.
+    estimated scalar operations (None: no limit); ``max_jacobian_size``: above it, compile the
+    evaluation and the markers but leave the KKT Jacobians to torch (``kkt_fn`` None). Returns
+    None, too, when CasADi is not installed.
     """
     if backend not in ("auto", "c", "vm"):
         raise ValueError(f"backend must be 'auto', 'c' or 'vm', got {backend!r}")
@@ -606,11 +625,15 @@ def compile_model(model, backend: str = "auto", max_size: int | None = MAX_SIZE)
     if max_size is not None and declined.exists():       # measured before: too large
         _status[model.description] = declined.read_text().strip()
         return None
-    if cc is not None:      # the libraries may be cached: then nothing is recorded or generated
-        stems = [_stem(name, key) for name in ("ccr_evaluation", "ccr_kkt", "ccr_markers")]
-        if all((folder / f"{s}.c").exists() for s in stems):
-            libs = [_build_c_cached(folder / f"{s}.c", key, cc, version) for s in stems]
+    manifest = folder / f"{_stem('built', key)}.json"
+    if cc is not None and manifest.exists():      # built before: nothing is recorded or generated
+        try:
+            built = json.loads(manifest.read_text())
+            libs = {name: build_library(name, folder / f"{_stem(name, key)}.c", cc, version, tuple(flags),
+                                        key=(_CACHE_VERSION, key)) for name, flags in built.items()}
             functions = _c_functions(model, libs)
+        except (OSError, ValueError, RuntimeError):
+            functions = None                          # a damaged cache: build again
     if functions is None:
         graph = _record(model)
         size = _estimated_size(graph)
@@ -621,36 +644,37 @@ def compile_model(model, backend: str = "auto", max_size: int | None = MAX_SIZE)
             folder.mkdir(exist_ok=True)
             atomic_write(declined, _status[model.description] + "\n")     # the next process need not record it
             return None
-        symbolic = _symbolic(model, graph)
+        jacobian = max_jacobian_size is None or size <= max_jacobian_size
+        symbolic = [f for f in _symbolic(model, graph, jacobian) if f is not None]
         if cc is not None:
             try:
-                libs = [_build_c(fn, key, cc, version) for fn in symbolic]
+                libs = {fn.name(): _build_c(fn, key, cc, version) for fn in symbolic}
                 functions = _c_functions(model, libs)
+                atomic_write(manifest, json.dumps({fn.name(): list(_flags(fn)) for fn in symbolic}))
             except (OSError, RuntimeError) as exc:
                 if backend == "c":
                     raise
                 problem = f"the C build failed ({exc})"
         if functions is None:
-            functions, backend_used = list(symbolic), "vm"
+            by_name = {fn.name(): fn for fn in symbolic}
+            functions = [by_name["ccr_evaluation"], by_name.get("ccr_kkt"), by_name["ccr_markers"]]
     backend_used = "c" if cc is not None and problem is None else "vm"
     compiled = CompiledModel(model.n, model.n_c, model.n_u, len(model.marker_names), backend_used, *functions,
                              time.perf_counter() - t0)
     where = "generated C" if backend_used == "c" else f"CasADi's VM ({problem})"
-    _status[model.description] = f"compiled ({where}) in {compiled.build_s:.1f} s"
+    partial = "" if compiled.kkt_fn is not None else "; its KKT Jacobians are too large to pay and stay torch's"
+    _status[model.description] = f"compiled ({where}) in {compiled.build_s:.1f} s{partial}"
     return compiled
 
 
-def _build_c_cached(source: Path, key: bytes, cc: list[str], version: str) -> Path:
-    name = source.stem.rsplit("_", 1)[0]
-    return build_library(name, source, cc, version, CODE_FLAGS[name], key=(_CACHE_VERSION, key))
-
-
-def _c_functions(model, libraries: list[Path]) -> list[_CFunction]:
+def _c_functions(model, libraries: dict) -> list:
+    """The [evaluation, kkt (or None), markers] functions of built libraries (name -> path)."""
     n, nc, nu, M = model.n, model.n_c, model.n_u, len(model.marker_names)
     N = n + nc
-    return [_CFunction(libraries[0], "ccr_evaluation", (n, nu, nc), 3 * N + nc + nc * n + 3 * M),
-            _CFunction(libraries[1], "ccr_kkt", (n, nc, nu), N + N * N + N * nu),
-            _CFunction(libraries[2], "ccr_markers", (n,), 3 * M * (1 + n))]
+    kkt = libraries.get("ccr_kkt")
+    return [_CFunction(libraries["ccr_evaluation"], "ccr_evaluation", (n, nu, nc), 3 * N + nc + nc * n + 3 * M),
+            None if kkt is None else _CFunction(kkt, "ccr_kkt", (n, nc, nu), N + N * N + N * nu),
+            _CFunction(libraries["ccr_markers"], "ccr_markers", (n,), 3 * M * (1 + n))]
 
 
 def _stem(name: str, key: bytes) -> str:

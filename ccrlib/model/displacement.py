@@ -94,10 +94,10 @@ class DisplacementDrivenModel:
         return (f"DisplacementDrivenModel({self.name!r}, n={self.n}, n_c={self.n_c}, n_u={self.n_u}, "
                 f"stroke tendons={list(self.stroke_tendons)})")
 
-    def prepare(self, backend: str = "auto", max_size: int | None = None) -> str:
+    def prepare(self, backend: str = "auto", max_size: int | None = None, max_jacobian_size: int | None = None) -> str:
         """Compile the tension twin's statics (:meth:`ChainModel.prepare`): every solve of this model
         evaluates the twin."""
-        return self.tension_model.prepare(backend, max_size)
+        return self.tension_model.prepare(backend, max_size, max_jacobian_size)
 
     def __getattr__(self, name: str):
         if name in _KINEMATICS:

@@ -135,7 +135,7 @@ def _jacobian_table(model, ref: ReferenceEquilibrium, h: float = 1e-7) -> torch.
     1e-8 relative error, far below the interpolation error of 1e-5, and a fraction of the cost of
     autograd Jacobians); the lambda-columns are exact: d/dlambda [-f - A^T lambda; e] = [-A^T; 0].
     """
-    if getattr(model, "compiled", None) is not None:
+    if getattr(model, "compiled", None) is not None and model.compiled.kkt_fn is not None:
         table = _compiled_jacobian_table(model, ref)
         if table is not None:
             return table

@@ -32,9 +32,11 @@ def _statics(name):
 def pair(request):
     """(torch model, the same description with its compiled statics on CasADi's VM)."""
     reference, prepared = _statics(request.param), _statics(request.param)
-    # No size limit: Rao's TDCR is declined by default (it would not pay), but it must agree too.
-    prepared.prepare("vm", max_size=10**9)
+    # No size limits: Rao's KKT Jacobians are left to torch by default (too large to pay), but they
+    # must agree too.
+    prepared.prepare("vm", max_size=10**9, max_jacobian_size=10**9)
     assert prepared.compiled is not None and prepared.compiled.backend == "vm", status(prepared)
+    assert prepared.compiled.kkt_fn is not None
     return reference, prepared
 
 
@@ -146,6 +148,20 @@ def test_the_c_build_agrees_with_the_vm_and_is_cached(tmp_path, monkeypatch):
     again = compile_model(model, "c")        # from the cache: nothing is generated again
     assert again.backend == "c" and [p.stat().st_mtime_ns for p in sources] == stamps
     assert "generated C" in status(model)
+
+
+def test_a_large_description_keeps_torch_jacobians():
+    """Above max_jacobian_size the evaluation is compiled and the KKT Jacobians stay torch's."""
+    reference, model = _statics("tdcr_mocap"), _statics("tdcr_mocap")
+    line = model.prepare("vm", max_jacobian_size=10)
+    assert model.compiled is not None and model.compiled.kkt_fn is None and "stay torch's" in line
+    q, lam, u = next(_random_states(model, seed=8))
+    got = model.evaluate(q, u, lam, kkt_jacobian=True)
+    ref = reference.evaluate(q, u, lam, kkt_jacobian=True)
+    _assert_close(got.kkt_jacobian, ref.kkt_jacobian, "torch Jacobian")
+    _assert_close(got.kkt, ref.kkt, "kkt")
+    sol = solve_equilibrium(model, torch.tensor([1e-3, 0.0, -1e-3], dtype=F64))
+    assert bool(sol.converged)
 
 
 def test_a_description_too_large_is_declined_with_the_reason():
