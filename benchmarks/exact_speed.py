@@ -26,8 +26,8 @@ this order:
   imported) and as the sum (torch's import included); then ``make_platform()``; 1 thread only;
 * prepare: ``model.prepare()`` on a side that has it (the compiled exact model; ``--no-prepare``
   skips it), with the libraries already in the disk cache: before the repetitions, one untimed
-  process of the new side builds them if they are not there; Rao's model is prepared too (its
-  description is declined as too large, and the reason printed);
+  process of the new side builds them if they are not there (the paper's chain and Rao's TDCR);
+  Rao's model is prepared in its untimed set-up, and what ``prepare()`` said is printed;
 * first solve: the first ``solve_equilibrium(model, u1)`` of the process, u1 = [1, -2, 3, 0.5] N on
   ``make_platform()``; it includes the model's one-time set-up;
 * paper chain, cold / warm: 50 seeded random inputs over ``model.input_ranges`` (+-5 N), each solved
@@ -465,8 +465,8 @@ def main(argv=None) -> None:
         print(f"{args.repeats} repetition(s) of one process per side and thread setting ({', '.join(modes)}), "
               f"old and new alternating; figures: {','.join(args.only)}")
         if args.prepare:        # untimed: builds the compiled models into the disk cache, if not there
-            just_import = argparse.Namespace(**{**vars(args), "only": ["import"]})
-            warm = run_side("new", new_tree, sides["new"][1], ONE, just_import)
+            warmup = argparse.Namespace(**{**vars(args), "only": ["import", "rao_tensions"]})     # both models
+            warm = run_side("new", new_tree, sides["new"][1], ONE, warmup)
             print(f"prepare (untimed, fills the disk cache): {warm.get('prepare_status', 'n/a')} "
                   f"in {fmt(warm.get('prepare'), 's')} s")
         for r in range(args.repeats):

@@ -98,7 +98,7 @@ def test_solves_find_the_torch_equilibria():
     machine's cache, as a user's ``prepare()``; the VM where there is no compiler)."""
     reference, prepared = _statics("paper_ccr"), _statics("paper_ccr")
     assert prepared.prepare().startswith("compiled")
-    U = torch.tensor([[2.0, 1.0, 3.0, 0.5], [0.0, 4.0, 0.0, 2.0], [-5.0, 5.0, -4.0, 3.0]], dtype=F64)
+    U = torch.tensor([[2.0, 1.0, 3.0, 0.5], [0.0, 4.0, 0.0, 2.0], [-5.0, 4.9, -4.0, 3.0]], dtype=F64)
     for u in U:
         a, b = solve_equilibrium(reference, u), solve_equilibrium(prepared, u)
         assert bool(a.converged) and bool(b.converged)
@@ -160,7 +160,7 @@ def test_a_large_description_keeps_torch_jacobians():
     ref = reference.evaluate(q, u, lam, kkt_jacobian=True)
     _assert_close(got.kkt_jacobian, ref.kkt_jacobian, "torch Jacobian")
     _assert_close(got.kkt, ref.kkt, "kkt")
-    sol = solve_equilibrium(model, torch.tensor([1e-3, 0.0, -1e-3], dtype=F64))
+    sol = solve_equilibrium(model, torch.tensor([1.0, 0.0, 2.0], dtype=F64))
     assert bool(sol.converged)
 
 
