@@ -33,7 +33,7 @@ multiply-adds: the paper's platform 66 k, the mocap TDCR 40 k, Rao's TDCR 1.2 M)
 ``MAX_SIZE`` (``None``, the reason in :func:`status`, and cached, so a next process does not record it
 again), and above ``MAX_JACOBIAN_SIZE`` compiles the evaluation and the markers but leaves the KKT
 Jacobians to torch (Rao's: 195 k instructions for its evaluation, 27 s to compile at -O1, 75 us a
-call against 2 ms in torch; its Jacobian would be ten times that). Functions of more than ``LARGE``
+call against 2 ms in torch; its Jacobian has 6.7 M instructions). Functions of more than ``LARGE``
 instructions are compiled at -O1. ``tests/model/test_compiled.py`` checks every shipped platform
 against torch to 1e-12 relative, Rao's Jacobians with the limit lifted.
 """
@@ -124,6 +124,64 @@ def _obj(x) -> np.ndarray:
     return np.asarray(x, dtype=object)
 
 
+# Scalar arithmetic that keeps constants out of CasADi: a CasADi scalar operation costs some 30 us
+# through its Python bindings, and most products in the recorded graphs are with constant 0 or 1
+# (selection matrices, padding), which these settle in Python.
+_NUMBERS = (float, int)
+
+
+def _mul_scalar(x, y):
+    # 0 * x is 0 here also where x would be inf or NaN at run time; such an x only arises from
+    # non-finite inputs, which the model's checks refuse.
+    cx, cy = type(x) in _NUMBERS, type(y) in _NUMBERS
+    if cx and cy:
+        return x * y
+    if cx or cy:
+        c, v = (x, y) if cx else (y, x)
+        if c == 0:
+            return 0.0
+        return v if c == 1 else float(c) * v
+    return x * y
+
+
+def _add_scalar(x, y):
+    if type(x) in _NUMBERS and x == 0:
+        return y
+    if type(y) in _NUMBERS and y == 0:
+        return x
+    return x + y
+
+
+_MUL = np.frompyfunc(_mul_scalar, 2, 1)
+_ADD = np.frompyfunc(_add_scalar, 2, 1)
+
+
+def _floats(x) -> np.ndarray:
+    """An object array whose numbers are Python floats (NumPy scalars would reach CasADi)."""
+    x = _obj(x)
+    return np.frompyfunc(lambda v: float(v) if isinstance(v, (int, float, np.number)) and not isinstance(v, bool)
+                         else v, 1, 1)(x) if x.size else x
+
+
+def _matmul(a, b) -> np.ndarray:
+    """The product a @ b of object arrays (batched as np.matmul), constant zeros skipped."""
+    a, b = _obj(a), _obj(b)
+    vec_b = b.ndim == 1
+    if a.ndim == 1:
+        a = a[None]
+    if vec_b:
+        b = b[:, None]
+    prod = _MUL(a[..., :, :, None], b[..., None, :, :])               # (..., i, k, j)
+    out = _ADD.reduce(prod, axis=-2) if prod.shape[-2] else np.zeros(prod.shape[:-2] + prod.shape[-1:], object)
+    return out[..., 0] if vec_b else out
+
+
+def _sum_over(x, axes):
+    for ax in sorted(axes, reverse=True):
+        x = _ADD.reduce(x, axis=ax) if x.shape[ax] else np.zeros(x.shape[:ax] + x.shape[ax + 1:], object)
+    return x
+
+
 def _expand(x, sizes):
     x = _obj(x)
     lead = len(sizes) - x.ndim
@@ -141,7 +199,8 @@ def _sum(x, dims=None, keepdim=False, dtype=None):
     if not x.ndim:
         return x
     dims = tuple(range(x.ndim)) if not dims else tuple(d % x.ndim for d in dims)
-    return x.sum(axis=dims, keepdims=keepdim)
+    out = _sum_over(x, dims)
+    return np.expand_dims(out, dims) if keepdim else out
 
 
 def _cumulative(op):
@@ -242,13 +301,13 @@ def _handlers() -> dict:
         aten.copy_.default: _copy_into,
         aten.clone.default: lambda x, memory_format=None: np.array(x, dtype=object),
         aten.lift_fresh_copy.default: lambda x: np.array(x, dtype=object),
-        aten.mul.Tensor: lambda a, b: _obj(a) * b,
-        aten.add.Tensor: lambda a, b, alpha=1: _obj(a) + (b if alpha == 1 else alpha * _obj(b)),
+        aten.mul.Tensor: lambda a, b: _MUL(_obj(a), _obj(b)),
+        aten.add.Tensor: lambda a, b, alpha=1: _ADD(_obj(a), _obj(b) if alpha == 1 else _MUL(float(alpha), _obj(b))),
         aten.sub.Tensor: lambda a, b, alpha=1: _obj(a) - (b if alpha == 1 else alpha * _obj(b)),
         aten.rsub.Scalar: lambda a, b, alpha=1: b - alpha * _obj(a),
         aten.div.Tensor: lambda a, b: _obj(a) / b, aten.neg.default: lambda a: -_obj(a),
         aten.pow.Tensor_Scalar: _pow,
-        aten.bmm.default: np.matmul, aten.mm.default: np.matmul,
+        aten.bmm.default: _matmul, aten.mm.default: _matmul,
         aten.sum.dim_IntList: _sum, aten.sum.default: lambda x, dtype=None: _sum(x),
         aten.cumsum.default: _cumulative(operator.add), aten.cumprod.default: _cumulative(operator.mul),
         aten.linalg_cross.default: _cross,
@@ -297,7 +356,7 @@ def _replay(graph_module, inputs: list) -> np.ndarray:
         if node.op == "placeholder":
             env[node] = next(feed)
         elif node.op == "get_attr":
-            env[node] = getattr(graph_module, node.target).detach().numpy().astype(object)
+            env[node] = _floats(getattr(graph_module, node.target).detach().numpy().astype(object))
         elif node.op == "call_function":
             f = handlers.get(node.target)
             if f is None:
