@@ -35,3 +35,9 @@ def cpu_model() -> str:
     except OSError:
         pass
     return "(unknown CPU)"
+
+
+def extract_revision(rev: str, dest: Path, paths: tuple[str, ...]) -> None:
+    """``paths`` of git revision ``rev`` of this repository written into ``dest`` (``git archive``)."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, *paths], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)

@@ -51,7 +51,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))     # the benchmarks' shared helpers
-from provenance import cpu_model, describe_new, git  # noqa: E402
+from provenance import cpu_model, describe_new, extract_revision, git  # noqa: E402
 
 MODEL = Path("results/models/pinn_full.pt")
 U1 = [1.0, -2.0, 3.0, 0.5]
@@ -206,9 +206,7 @@ def main(argv=None) -> None:
 
     with tempfile.TemporaryDirectory(prefix="revision_speed_old_") as tmp:
         old_tree = Path(tmp)
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", old_rev, "ccrlib", str(MODEL.parent)],
-                                 check=True, capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(old_tree)], input=archive, check=True)
+        extract_revision(old_rev, old_tree, ("ccrlib", str(MODEL.parent)))
         subprocess.run([sys.executable, "-m", "compileall", "-q", str(old_tree / "ccrlib")], check=True)
         sides = {"old": (old_tree, [old_tree / MODEL]), "new": (new_tree, [new_tree / MODEL, old_tree / MODEL])}
 

@@ -29,13 +29,13 @@ GVS model a second time, for one robot or with a second interpreter of descripti
 
 Limits: the expressions grow with the description, and a large one costs more to build and compile
 than it saves. :func:`compile_model` estimates the size from the recorded graph first (scalar
-multiply-adds: the paper's platform 66 k, the mocap TDCR 40 k, Rao's TDCR 1.2 M), declines above
+multiply-adds: the paper's platform 63 k, the mocap TDCR 34 k, Rao's TDCR 1.2 M), declines above
 ``MAX_SIZE`` (``None``, the reason in :func:`status`, and cached, so a next process does not record it
 again), and above ``MAX_JACOBIAN_SIZE`` compiles the evaluation and the markers but leaves the KKT
-Jacobians to torch (Rao's: 195 k instructions for its evaluation, 27 s to compile at -O1, 75 us a
-call against 2 ms in torch; its Jacobian has 6.7 M instructions). Functions of more than ``LARGE``
-instructions are compiled at -O1. ``tests/model/test_compiled.py`` checks every shipped platform
-against torch to 1e-12 relative, Rao's Jacobians with the limit lifted.
+Jacobians to torch (Rao's: 195 k instructions for its evaluation, 72 us a call at -O1 against
+1.2 ms in torch, ``benchmarks/compiled_kernels.py``; its Jacobian has 6.7 M instructions).
+Functions of more than ``LARGE`` instructions are compiled at -O1. ``tests/model/test_compiled.py``
+checks every shipped platform against torch to 1e-12 relative, Rao's Jacobians with the limit lifted.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ MAX_SIZE = 2_000_000          # estimated scalar operations of a recording above
 MAX_JACOBIAN_SIZE = 400_000   # ... above which its KKT Jacobian is left to torch (its C would take minutes)
 LARGE = 50_000                # instructions above which a function is compiled at -O1 (compile time)
 #: Compile flags per function. The evaluation is called several times a solve: -O2 halves its time
-#: (paper's platform: 14 against 31 us; 10 s to compile). The KKT Jacobian is ten times larger, -O2
+#: (paper's platform: 14 against 31 us, measured once when this was chosen). The KKT Jacobian is ten times larger, -O2
 #: took four times as long to compile it for 10 % less run time.
 CODE_FLAGS = {"ccr_evaluation": ("-O2", "-fPIC"), "ccr_kkt": ("-O1", "-fPIC"), "ccr_markers": ("-O2", "-fPIC")}
 _LARGE_FLAGS = ("-O1", "-fPIC")
